@@ -1,0 +1,113 @@
+"""The ``ltrace`` command line. The only module that imports typer and ``stages``.
+
+Each command resolves its workspace (``resolve_target``), builds a params dict and calls one
+stage's ``run``. Errors derived from ``LtraceError`` print one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from ltcli.errors import LtraceError, NotBuiltError
+
+app = typer.Typer(
+    name="ltrace",
+    help="Multi-view photos -> relightable model: NeuS surface, L-Tracing light visibility, "
+    "albedo/BRDF/light factorization, relighting and evaluation.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+TargetArg = typer.Argument(
+    None,
+    help="Workspace folder, a dataset folder / builtin:NAME (ingested first into runs/<name>), "
+    "or nothing for the current workspace.",
+    show_default=False,
+)
+WorkspaceOpt = typer.Option(None, "--workspace", "-w", help="Use this workspace folder explicitly.")
+ForceOpt = typer.Option(False, "--force", help="Rerun even when a current artifact with the same parameters exists.")
+
+
+def _not_built(stage: str, issue: str) -> None:
+    raise NotBuiltError(f"stage '{stage}' is not built yet ({issue}); nothing was written")
+
+
+# ---------------------------------------------------------------------------- ingest
+@app.command("ingest")
+def ingest_cmd() -> None:
+    """Read a dataset folder (Blender/NeRF-synthetic, NeRFactor, IDR/NeuS DTU, instant-ngp) into a dataset artifact."""
+    _not_built("ingest", "foundation issue")
+
+
+# ---------------------------------------------------------------------------- fit-surface
+@app.command("fit-surface")
+def fit_surface_cmd() -> None:
+    """Fit a NeuS signed-distance surface and radiance field to the dataset."""
+    _not_built("fit-surface", "fit-surface issue")
+
+
+# ---------------------------------------------------------------------------- extract-mesh
+@app.command("extract-mesh")
+def extract_mesh_cmd() -> None:
+    """Extract a mesh (marching cubes) and an SDF grid from the fitted surface."""
+    _not_built("extract-mesh", "fit-surface issue")
+
+
+# ---------------------------------------------------------------------------- visibility
+@app.command("visibility")
+def visibility_cmd() -> None:
+    """Light visibility per pixel and light texel by L-Tracing (or volume / mesh baselines)."""
+    _not_built("visibility", "L-Tracing issue")
+
+
+# ---------------------------------------------------------------------------- factorize
+@app.command("factorize")
+def factorize_cmd() -> None:
+    """Factorize albedo, BRDF and lighting from the surface and its visibility."""
+    _not_built("factorize", "factorize issue")
+
+
+# ---------------------------------------------------------------------------- relight
+@app.command("relight")
+def relight_cmd() -> None:
+    """Relight the factorized model under new HDR probes."""
+    _not_built("relight", "relight/evaluate issue")
+
+
+# ---------------------------------------------------------------------------- evaluate
+@app.command("evaluate")
+def evaluate_cmd() -> None:
+    """PSNR/SSIM/LPIPS tables for novel views, albedo, relighting, geometry and visibility."""
+    _not_built("evaluate", "relight/evaluate issue")
+
+
+# ---------------------------------------------------------------------------- run
+@app.command("run")
+def run_cmd() -> None:
+    """Run every stage of the chain, with cache hits for what is current."""
+    _not_built("run", "relight/evaluate issue")
+
+
+# ---------------------------------------------------------------------------- status
+@app.command("status")
+def status_cmd() -> None:
+    """Show the stage graph of a workspace: current / stale / missing, versions, key metrics."""
+    _not_built("status", "foundation issue")
+
+
+def main() -> None:
+    """Entry point with one-line errors for LtraceError."""
+    try:
+        app()
+    except LtraceError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()
