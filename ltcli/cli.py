@@ -33,6 +33,11 @@ WorkspaceOpt = typer.Option(None, "--workspace", "-w", help="Use this workspace 
 ForceOpt = typer.Option(False, "--force", help="Rerun even when a current artifact with the same parameters exists.")
 
 
+bench_app = typer.Typer(help="Benchmarks that print tables (speed is measured here, never asserted in tests).",
+                        no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
+
+
 def _not_built(stage: str, issue: str) -> None:
     raise NotBuiltError(f"stage '{stage}' is not built yet ({issue}); nothing was written")
 
@@ -98,6 +103,20 @@ def run_cmd() -> None:
 def status_cmd() -> None:
     """Show the stage graph of a workspace: current / stale / missing, versions, key metrics."""
     _not_built("status", "foundation issue")
+
+
+# ---------------------------------------------------------------------------- synth
+@app.command("synth")
+def synth_cmd() -> None:
+    """Render a NeRFactor-style synthetic dataset with Mitsuba 3 (built-in scenes or a user mesh)."""
+    _not_built("synth", "synthetic-scene issue")
+
+
+# ---------------------------------------------------------------------------- pretrain-brdf
+@app.command("pretrain-brdf")
+def pretrain_brdf_cmd() -> None:
+    """Train the BRDF prior (auto-decoder over analytic / MERL reflectances)."""
+    _not_built("pretrain-brdf", "factorize issue")
 
 
 def main() -> None:
