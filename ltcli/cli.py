@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import typer
 
 from ltcli.errors import LtraceError, NotBuiltError
+
+if TYPE_CHECKING:
+    from ltcli.workspace import Workspace
 
 app = typer.Typer(
     name="ltrace",
@@ -40,6 +43,33 @@ app.add_typer(bench_app, name="bench")
 
 def _not_built(stage: str, issue: str) -> None:
     raise NotBuiltError(f"stage '{stage}' is not built yet ({issue}); nothing was written")
+
+
+def resolve_target(target: Optional[str], workspace: Optional[Path]) -> "Workspace":
+    """The workspace a stage command works in.
+
+    - ``target`` is a workspace folder: use it.
+    - ``target`` is a dataset folder or ``builtin:NAME``: ingest it first (a cache hit when it is
+      already ingested) into ``--workspace`` or ``runs/<folder name>``.
+    - no ``target``: ``--workspace``, else the current workspace (the last one used).
+    The chosen workspace becomes the current one.
+    """
+    from ltcli.workspace import Workspace, get_current, runs_root, set_current
+
+    if target is None:
+        ws = Workspace(workspace) if workspace is not None else get_current()
+        if not Workspace.is_workspace(ws.root):
+            raise LtraceError(f"{ws.root} is not an ltrace workspace")
+    elif Workspace.is_workspace(Path(target)):
+        ws = Workspace(Path(target))
+    else:
+        from stages import ingest
+
+        name = target.split(":", 1)[1] if target.startswith("builtin:") else Path(target).resolve().name
+        ws = Workspace(workspace if workspace is not None else runs_root() / name)
+        ingest.run(ws, {"path": target})
+    set_current(ws)
+    return ws
 
 
 # ---------------------------------------------------------------------------- ingest
@@ -100,9 +130,43 @@ def run_cmd() -> None:
 
 # ---------------------------------------------------------------------------- status
 @app.command("status")
-def status_cmd() -> None:
+def status_cmd(
+    target: Optional[str] = typer.Argument(None, help="Workspace folder (default: the current one).", show_default=False),
+    as_json: bool = typer.Option(False, "--json", help="Print the same graph as JSON."),
+) -> None:
     """Show the stage graph of a workspace: current / stale / missing, versions, key metrics."""
-    _not_built("status", "foundation issue")
+    import json
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from ltcli.workspace import Workspace, get_current
+
+    if target is None:
+        ws = get_current()
+    elif Workspace.is_workspace(Path(target)):
+        ws = Workspace(Path(target))
+    else:
+        raise LtraceError(f"{target} is not an ltrace workspace (no {Path(target) / '.ltrace-workspace'})")
+    rows = ws.status()
+    if as_json:
+        typer.echo(json.dumps({"workspace": str(ws.root), "artifacts": rows}, indent=2))
+        return
+    table = Table(title=f"ltrace workspace {ws.root}")
+    for col in ("stage", "version", "state", "inputs", "key metrics", "wall s"):
+        table.add_column(col)
+    colors = {"current": "green", "stale": "yellow", "superseded": "dim", "missing": "red"}
+    for r in rows:
+        metrics = ", ".join(f"{k}={_fmt(v)}" for k, v in list(r.get("metrics", {}).items())[:4])
+        inputs = " ".join(r.get("inputs", {}).values())
+        wall = r.get("wall_s")
+        table.add_row(r["stage"], r["version"] or "-", f"[{colors[r['state']]}]{r['state']}[/]", inputs,
+                      metrics, "-" if wall is None else f"{wall:.1f}")
+    Console().print(table)
+
+
+def _fmt(v: object) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
 # ---------------------------------------------------------------------------- synth
