@@ -1,0 +1,49 @@
+"""The interface every surface field implements.
+
+Frames and units: points are in the normalized world frame (object inside the unit sphere),
+float32; directions are unit vectors in the same frame; colors are linear RGB in [0, 1].
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class SurfaceField(nn.Module):
+    """A signed distance field with a geometry feature, and a view-dependent radiance field.
+
+    Subclasses implement :meth:`sdf_and_features`, :meth:`sdf_gradient` and :meth:`radiance`.
+    """
+
+    #: width of the geometry feature passed from the SDF to the radiance field
+    feature_dim: int = 0
+
+    def sdf_and_features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x (N, 3) -> (sdf (N,), features (N, feature_dim))."""
+        raise NotImplementedError
+
+    def sdf(self, x: torch.Tensor) -> torch.Tensor:
+        """x (N, 3) -> signed distance (N,), > 0 outside."""
+        return self.sdf_and_features(x)[0]
+
+    def sdf_gradient(self, x: torch.Tensor, *, create_graph: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """x (N, 3) -> (sdf (N,), gradient (N, 3) not normalized, features (N, feature_dim)).
+
+        With ``create_graph`` the gradient stays differentiable w.r.t. the parameters (for the
+        eikonal loss and for normals fed to the radiance field during training).
+        """
+        raise NotImplementedError
+
+    def radiance(self, x: torch.Tensor, normals: torch.Tensor, view_dirs: torch.Tensor,
+                 features: torch.Tensor) -> torch.Tensor:
+        """Points (N, 3), SDF gradients (N, 3), unit ray directions (N, 3) (camera -> point),
+        geometry features (N, F) -> linear RGB (N, 3) in [0, 1]."""
+        raise NotImplementedError
+
+    def table_parameters(self) -> list[torch.nn.Parameter]:
+        """Dense-grid tables (trained with their own learning rate); none by default."""
+        return []
+
+    def set_progress(self, step: int, total: int) -> None:
+        """Coarse-to-fine hook, called by the trainer before each step (default: nothing)."""

@@ -1,0 +1,109 @@
+"""Fast CPU field: multi-resolution dense grids with analytic trilinear gradients.
+
+Geometry: ``sdf(x) = |x| - r0 + sum_l G_l(u(x))`` — a sphere prior (the grid analogue of the
+MLP's geometric init) plus scalar grids at increasing resolutions (e.g. 32^3, 64^3, 128^3),
+unlocked coarse-to-fine during training (a level starts at zero, so unlocking it does not change
+the field). ``u(x)`` maps the axis-aligned box ``aabb`` (normalized frame, from the scene bounds)
+to the unit cube. The gradient is the exact gradient of the interpolant (see ``trilinear``).
+
+Color: a feature grid (R_c^3, C) and a tiny MLP decoder on [features, PE(view dir), normal].
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ltcli.fields.base import SurfaceField
+from ltcli.fields.encoding import encoded_dim, frequency_encoding
+from ltcli.fields.trilinear import trilerp
+
+
+class GridField(SurfaceField):
+    """Dense multi-resolution SDF grid + color feature grid. ``aabb`` (2, 3): min, max corners."""
+
+    feature_dim = 0
+
+    def __init__(self, aabb: torch.Tensor, sdf_resolutions: tuple[int, ...] = (32, 64, 128),
+                 color_resolution: int = 96, color_channels: int = 8, decoder_width: int = 64,
+                 decoder_layers: int = 2, n_freqs_view: int = 4, init_radius: float = 0.5,
+                 coarse_to_fine: float = 0.3) -> None:
+        super().__init__()
+        self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
+        self.sdf_resolutions = tuple(int(r) for r in sdf_resolutions)
+        self.color_resolution = int(color_resolution)
+        self.init_radius = float(init_radius)
+        self.coarse_to_fine = float(coarse_to_fine)
+        self.n_freqs_view = n_freqs_view
+        self.sdf_levels = nn.ParameterList(nn.Parameter(torch.zeros(r ** 3, 1)) for r in self.sdf_resolutions)
+        self.color_grid = nn.Parameter(0.1 * torch.randn(self.color_resolution ** 3, color_channels))
+        d_in = color_channels + encoded_dim(3, n_freqs_view) + 3
+        layers: list[nn.Module] = []
+        for _ in range(decoder_layers):
+            layers += [nn.Linear(d_in, decoder_width), nn.ReLU()]
+            d_in = decoder_width
+        layers.append(nn.Linear(d_in, 3))
+        self.decoder = nn.Sequential(*layers)
+        self.register_buffer("n_active", torch.tensor(len(self.sdf_resolutions)))
+
+    def table_parameters(self) -> list[nn.Parameter]:
+        return [*self.sdf_levels, self.color_grid]
+
+    # --------------------------------------------------------------- coarse to fine
+    def set_progress(self, step: int, total: int) -> None:
+        """Unlock SDF level l (0-based) once ``step >= total * coarse_to_fine * l / (L - 1)``."""
+        n = len(self.sdf_resolutions)
+        if n == 1 or self.coarse_to_fine <= 0:
+            self.n_active.fill_(n)
+            return
+        frac = step / max(total, 1) / self.coarse_to_fine
+        self.n_active.fill_(min(n, 1 + int(frac * (n - 1))))
+
+    def _unit(self, x: torch.Tensor) -> torch.Tensor:
+        lo, hi = self.aabb[0], self.aabb[1]
+        return (x - lo) / (hi - lo)
+
+    def _sdf(self, x: torch.Tensor, with_grad: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+        r = x.norm(dim=-1).clamp_min(1e-9)
+        sdf = r - self.init_radius
+        grad = x / r[:, None] if with_grad else None
+        u = self._unit(x)
+        scale = 1.0 / (self.aabb[1] - self.aabb[0])
+        for level in range(int(self.n_active)):
+            val, g = trilerp(self.sdf_levels[level], self.sdf_resolutions[level], u, with_grad=with_grad)
+            sdf = sdf + val[:, 0]
+            if with_grad:
+                grad = grad + g[:, 0, :] * scale
+        return sdf, grad
+
+    # --------------------------------------------------------------- interface
+    def sdf_and_features(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        sdf, _ = self._sdf(x, with_grad=False)
+        return sdf, x.new_zeros(x.shape[0], 0)
+
+    def sdf_gradient(self, x: torch.Tensor, *, create_graph: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        with torch.set_grad_enabled(create_graph and torch.is_grad_enabled()):
+            sdf, grad = self._sdf(x, with_grad=True)
+        return sdf, grad, x.new_zeros(x.shape[0], 0)
+
+    def radiance(self, x: torch.Tensor, normals: torch.Tensor, view_dirs: torch.Tensor,
+                 features: torch.Tensor) -> torch.Tensor:
+        feat, _ = trilerp(self.color_grid, self.color_resolution, self._unit(x), with_grad=False)
+        n = normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        h = torch.cat([feat, frequency_encoding(view_dirs, self.n_freqs_view), n], dim=-1)
+        return torch.sigmoid(self.decoder(h))
+
+    # --------------------------------------------------------------- regularization
+    def smoothness(self) -> torch.Tensor:
+        """Mean squared forward difference of the active SDF levels, in distance units per voxel.
+
+        A total-variation-like prior on the grids: keeps cells no ray constrains from going
+        noisy. Each level's differences are scaled by its resolution (so the penalty reads as a
+        gradient magnitude squared, comparable across levels)."""
+        total = self.sdf_levels[0].new_zeros(())
+        for level in range(int(self.n_active)):
+            res = self.sdf_resolutions[level]
+            g = self.sdf_levels[level].view(res, res, res)
+            d = [(g[1:] - g[:-1]), (g[:, 1:] - g[:, :-1]), (g[:, :, 1:] - g[:, :, :-1])]
+            total = total + sum((di * (res - 1)).square().mean() for di in d)
+        return total

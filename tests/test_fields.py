@@ -1,0 +1,152 @@
+"""Field representations: exact interpolation, analytic gradients, initializations, configs."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from ltcli.errors import LtraceError
+from ltcli.fields import FieldConfig, build_field
+from ltcli.fields.encoding import encoded_dim, frequency_encoding
+from ltcli.fields.trilinear import trilerp
+
+
+def _grid_of(fn, res: int) -> torch.Tensor:
+    """Table (res^3, C) of fn at the nodes u = i / (res - 1), flat order (ix * R + iy) * R + iz."""
+    t = torch.linspace(0, 1, res, dtype=torch.float64)
+    u = torch.stack(torch.meshgrid(t, t, t, indexing="ij"), -1).reshape(-1, 3)
+    return fn(u)
+
+
+def test_trilinear_reproduces_affine_functions_and_their_gradient():
+    a = torch.tensor([[0.3, -1.2, 2.0], [1.0, 0.5, -0.7]], dtype=torch.float64)   # 2 channels
+    b = torch.tensor([0.1, -0.4], dtype=torch.float64)
+    table = _grid_of(lambda u: u @ a.T + b, 9)
+    u = torch.rand(500, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    val, grad = trilerp(table, 9, u, with_grad=True)
+    assert torch.allclose(val, u @ a.T + b, atol=1e-12)
+    assert torch.allclose(grad, a[None].expand(500, 2, 3), atol=1e-10)
+
+
+def test_trilinear_gradient_matches_finite_differences_of_the_interpolant():
+    g = torch.Generator().manual_seed(2)
+    table = torch.randn(7 ** 3, 1, dtype=torch.float64, generator=g)
+    u = 0.05 + 0.9 * torch.rand(200, 3, dtype=torch.float64, generator=g)
+    _, grad = trilerp(table, 7, u, with_grad=True)
+    h = 1e-7
+    for k in range(3):
+        e = torch.zeros(3, dtype=torch.float64)
+        e[k] = h
+        fd = (trilerp(table, 7, u + e, with_grad=False)[0] - trilerp(table, 7, u - e, with_grad=False)[0]) / (2 * h)
+        assert torch.allclose(grad[:, 0, k], fd[:, 0], atol=1e-5)
+
+
+def test_trilinear_clamps_outside_the_cube_with_zero_gradient_on_clamped_axes():
+    table = _grid_of(lambda u: u[:, :1] + 2 * u[:, 1:2], 5)
+    u = torch.tensor([[1.5, 0.5, 0.5], [0.25, -0.3, 0.5]], dtype=torch.float64)
+    val, grad = trilerp(table, 5, u, with_grad=True)
+    assert torch.allclose(val[:, 0], torch.tensor([1.0 + 1.0, 0.25 + 0.0], dtype=torch.float64))
+    assert grad[0, 0, 0] == 0 and grad[0, 0, 1] == pytest.approx(2.0)
+    assert grad[1, 0, 1] == 0 and grad[1, 0, 0] == pytest.approx(1.0)
+
+
+def test_frequency_encoding_values_and_width():
+    x = torch.tensor([[0.5, -1.0, 2.0]])
+    e = frequency_encoding(x, 3)
+    assert e.shape == (1, encoded_dim(3, 3)) == (1, 21)
+    assert torch.allclose(e[0, 3:6], torch.sin(x[0]))
+    assert torch.allclose(e[0, -3:], torch.cos(4 * x[0]))
+
+
+def _random_points(n: int, seed: int = 0) -> torch.Tensor:
+    return 1.6 * torch.rand(n, 3, generator=torch.Generator().manual_seed(seed)) - 0.8
+
+
+def test_grid_field_starts_as_the_exact_sphere_prior():
+    f = build_field(FieldConfig(kind="grid", sdf_resolutions=(8, 16), color_resolution=8, init_radius=0.4))
+    x = _random_points(300)
+    sdf, grad, feat = f.sdf_gradient(x, create_graph=False)
+    r = x.norm(dim=-1)
+    assert torch.allclose(sdf, r - 0.4, atol=1e-6)
+    assert torch.allclose(grad, x / r[:, None], atol=1e-6)
+    assert feat.shape == (300, 0)
+    rgb = f.radiance(x, grad, torch.nn.functional.normalize(x, dim=-1), feat)
+    assert rgb.shape == (300, 3) and bool(((rgb > 0) & (rgb < 1)).all())
+
+
+def test_grid_field_gradient_is_differentiable_without_double_backward():
+    f = build_field(FieldConfig(kind="grid", sdf_resolutions=(8,), color_resolution=4))
+    with torch.no_grad():
+        f.sdf_levels[0].normal_(0, 0.05, generator=torch.Generator().manual_seed(3))
+    x = _random_points(100, 1)
+    _, grad, _ = f.sdf_gradient(x, create_graph=True)
+    (grad.norm(dim=-1) - 1).square().mean().backward()
+    assert f.sdf_levels[0].grad is not None and float(f.sdf_levels[0].grad.abs().sum()) > 0
+
+
+def test_grid_field_coarse_to_fine_unlocks_levels_without_changing_the_field():
+    f = build_field(FieldConfig(kind="grid", sdf_resolutions=(8, 16, 32), color_resolution=4, coarse_to_fine=0.5))
+    f.set_progress(0, 100)
+    assert int(f.n_active) == 1
+    with torch.no_grad():
+        f.sdf_levels[0].add_(0.01)
+    x = _random_points(50, 2)
+    before = f.sdf(x)
+    f.set_progress(25, 100)
+    assert int(f.n_active) == 2
+    f.set_progress(50, 100)
+    assert int(f.n_active) == 3
+    assert torch.allclose(f.sdf(x), before, atol=1e-7)     # new levels start at zero
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_paper_mlp_geometric_init_is_a_rough_sphere_of_the_init_radius(seed):
+    torch.manual_seed(seed)
+    f = build_field(FieldConfig(kind="mlp", init_radius=0.5))
+    d = torch.nn.functional.normalize(torch.randn(2000, 3, generator=torch.Generator().manual_seed(seed)), dim=-1)
+    with torch.no_grad():
+        m = [float(f.sdf(r * d).mean()) for r in (0.2, 0.5, 0.8)]
+    # IDR init: direction-averaged SDF ~ r - 0.5 (finite width adds per-direction noise)
+    assert m[0] < -0.05 and abs(m[1]) < 0.15 and m[2] > 0.15
+
+
+def test_mlp_field_gradient_is_autograd_exact():
+    torch.manual_seed(0)
+    f = build_field(FieldConfig(kind="mlp", mlp_layers=4, mlp_width=64, mlp_skip=(2,), color_layers=2,
+                                color_width=32, init_radius=0.5)).double()
+    x = _random_points(200, 3).double()
+    sdf, grad, feat = f.sdf_gradient(x, create_graph=False)
+    assert feat.shape == (200, 64) and sdf.shape == (200,)
+    h = 1e-6
+    for k in range(3):
+        e = torch.zeros(3, dtype=torch.float64)
+        e[k] = h
+        fd = (f.sdf(x + e) - f.sdf(x - e)) / (2 * h)
+        assert torch.allclose(grad[:, k], fd, atol=1e-5)
+
+
+def test_paper_mlp_has_the_published_shape():
+    torch.manual_seed(0)
+    f = build_field(FieldConfig(kind="mlp"))
+    lins = f.sdf_net.layers
+    assert len(lins) == 9                                         # 8 hidden layers + output
+    d_in = encoded_dim(3, 8)
+    assert lins[0].weight.shape == (256, d_in)
+    assert lins[3].weight.shape == (256 - d_in, 256)               # makes room for the skip into layer 4
+    assert lins[4].weight.shape == (256, 256)
+    assert lins[-1].weight.shape == (257, 256)
+    assert len(f.color_net.layers) == 5
+    assert math.isclose(f.sdf_net.act.beta, 100.0)
+
+
+def test_field_config_round_trip_and_errors():
+    cfg = FieldConfig(kind="grid", sdf_resolutions=(16, 32))
+    assert FieldConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(LtraceError, match="unknown field kind"):
+        build_field(FieldConfig(kind="hash"))
+    with pytest.raises(LtraceError, match="aabb"):
+        build_field(FieldConfig(kind="grid", aabb=((0, 0, 0), (1, -1, 1))))
+    with pytest.raises(LtraceError, match="unknown field config keys"):
+        FieldConfig.from_dict({"kind": "grid", "bogus": 1})
