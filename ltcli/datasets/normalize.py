@@ -1,0 +1,164 @@
+"""Putting a scene into the unit sphere: x_norm = (x_orig - center) * scale.
+
+Three ways to find the sphere (each reader picks one, see its docstring); all return the bound
+as (center (3,), radius) in source units, and the normalization maps it onto the unit sphere:
+
+- ``mesh_sphere``: a ground-truth mesh's bounding sphere (centre of the vertices' bounding box,
+  radius to the farthest vertex).
+- ``visual_hull_sphere``: the bounding sphere of a *conservative* visual hull carved from masks
+  on a voxel grid (a coarse pass at half resolution, then a fine pass on the first hull's box). A voxel survives a
+  view when its centre projects within (projected voxel half-diagonal + 1 px) of a mask pixel
+  (alpha > 0.5), so every voxel that contains a piece of the object survives, and the sphere
+  holds the object. Voxels that project outside an image are carved: the object is assumed seen
+  whole in every view (true of NeRF-synthetic and NeRFactor renders).
+- ``camera_axes_sphere``: without masks or mesh, the point nearest to every optical axis (least
+  squares), and the largest sphere around it that lies inside every camera's view frustum (the
+  object of an object-centric capture is seen whole from every view).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.ndimage
+
+from ltcli.cameras import Camera
+from ltcli.errors import LtraceError
+
+HULL_RES = 64
+MASK_THRESHOLD = 0.5
+
+
+@dataclass
+class Normalization:
+    """x_norm = (x_orig - center) * scale; ``method`` names how it was found."""
+
+    scale: float
+    center: np.ndarray
+    method: str
+
+    @staticmethod
+    def from_sphere(center: np.ndarray, radius: float, method: str) -> "Normalization":
+        """The normalization mapping the sphere (center, radius) onto the unit sphere."""
+        if not (np.isfinite(radius) and radius > 0 and np.all(np.isfinite(center))):
+            raise LtraceError(f"cannot normalize the scene: bad bounding sphere (radius {radius})")
+        return Normalization(1.0 / float(radius), np.asarray(center, np.float64), method)
+
+    @property
+    def to_original(self) -> np.ndarray:
+        """(4,4) homogeneous map normalized -> original coordinates."""
+        m = np.eye(4) / self.scale
+        m[:3, 3] = self.center
+        m[3, 3] = 1.0
+        return m
+
+    def to_dict(self) -> dict:
+        """normalization.json content (docs/contracts.md) plus the method."""
+        return {"scale": self.scale, "center": self.center.tolist(), "to_original": self.to_original.tolist(),
+                "method": self.method}
+
+    def points(self, x: np.ndarray) -> np.ndarray:
+        """Original -> normalized points (N,3)."""
+        return (np.asarray(x, np.float64) - self.center) * self.scale
+
+    def camera(self, cam: Camera) -> Camera:
+        """The camera in the normalized frame (same rotation and intrinsics, moved centre)."""
+        c2w = cam.c2w.copy()
+        c2w[:3, 3] = self.points(c2w[:3, 3][None])[0]
+        return cam.with_c2w(c2w)
+
+
+def mesh_sphere(vertices: np.ndarray) -> tuple[np.ndarray, float]:
+    """Bounding sphere of mesh vertices (N,3): bbox centre, farthest-vertex radius."""
+    v = np.asarray(vertices, np.float64)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0 or not np.all(np.isfinite(v)):
+        raise LtraceError("ground-truth mesh has no finite vertices")
+    c = 0.5 * (v.min(0) + v.max(0))
+    return c, float(np.linalg.norm(v - c, axis=1).max())
+
+
+def axes_meeting_point(cams: list[Camera]) -> np.ndarray:
+    """Least-squares point nearest to every camera's optical axis, (3,)."""
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for c in cams:
+        d = c.c2w[:3, 2]
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ c.c2w[:3, 3]
+    if np.linalg.cond(A) > 1e8:
+        raise LtraceError("cannot place the object: the cameras' optical axes are (nearly) parallel")
+    return np.linalg.solve(A, b)
+
+
+def _frustum_bounds(cam: Camera) -> tuple[float, float, float, float]:
+    """Undistorted normalized x_left, x_right, y_top, y_bottom of the largest axis-aligned
+    rectangle inside the image's field of view."""
+    n = 64
+    t = np.linspace(0.0, 1.0, n)
+    W, H = cam.width, cam.height
+    edges = {
+        "l": np.stack([np.zeros(n), t * H], 1), "r": np.stack([np.full(n, W), t * H], 1),
+        "t": np.stack([t * W, np.zeros(n)], 1), "b": np.stack([t * W, np.full(n, H)], 1),
+    }
+    xy = {k: cam.pixels_to_normalized(v) for k, v in edges.items()}
+    return xy["l"][:, 0].max(), xy["r"][:, 0].min(), xy["t"][:, 1].max(), xy["b"][:, 1].min()
+
+
+def camera_axes_sphere(cams: list[Camera]) -> tuple[np.ndarray, float]:
+    """(center, radius): the axes' meeting point and the largest sphere around it inside every
+    view frustum (distance to the four side planes of each camera)."""
+    c = axes_meeting_point(cams)
+    r = np.inf
+    for cam in cams:
+        p = cam.w2c[:3, :3] @ c + cam.w2c[:3, 3]
+        xl, xr, yt, yb = _frustum_bounds(cam)
+        d = [(p[0] - xl * p[2]) / np.hypot(1, xl), (xr * p[2] - p[0]) / np.hypot(1, xr),
+             (p[1] - yt * p[2]) / np.hypot(1, yt), (yb * p[2] - p[1]) / np.hypot(1, yb), p[2]]
+        r = min(r, *d)
+    if not r > 0:
+        raise LtraceError("cannot place the object: the optical axes' meeting point is outside some camera's view")
+    return c, float(r)
+
+
+def _carve(cams: list[Camera], dists: list[np.ndarray], lo: np.ndarray, hi: np.ndarray,
+           res: int) -> tuple[np.ndarray, float]:
+    """Voxel centres (M,3) of the conservative hull in the box [lo, hi], and the voxel half-diagonal."""
+    axes = [np.linspace(lo[k], hi[k], res + 1) for k in range(3)]
+    mids = [0.5 * (a[1:] + a[:-1]) for a in axes]
+    pts = np.stack(np.meshgrid(*mids, indexing="ij"), -1).reshape(-1, 3)
+    half = 0.5 * float(np.linalg.norm((hi - lo) / res))
+    for cam, dist in zip(cams, dists):
+        uv, z = cam.project(pts)
+        ok = z > 1e-9
+        col = np.floor(np.where(ok, uv[:, 0], -1)).astype(np.int64)
+        row = np.floor(np.where(ok, uv[:, 1], -1)).astype(np.int64)
+        ok &= (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
+        rpx = np.where(ok, max(cam.fx, cam.fy) * half / np.where(ok, z, 1.0), 0.0)
+        keep = np.zeros(len(pts), bool)
+        keep[ok] = dist[row[ok], col[ok]] <= rpx[ok] + 1.0
+        pts = pts[keep]
+        if len(pts) == 0:
+            break
+    return pts, half
+
+
+def visual_hull_sphere(cams: list[Camera], masks: list[np.ndarray], res: int = HULL_RES) -> tuple[np.ndarray, float]:
+    """(center, radius) of the bounding sphere of the conservative visual hull of masks (H,W)
+    seen by cams (same order). Starts from the cube around the axes' meeting point whose half
+    size is the nearest camera distance."""
+    if not cams or len(cams) != len(masks):
+        raise LtraceError("visual hull needs one mask per camera")
+    dists = [scipy.ndimage.distance_transform_edt(m <= MASK_THRESHOLD) for m in masks]
+    c0 = axes_meeting_point(cams)
+    R = min(float(np.linalg.norm(cam.center - c0)) for cam in cams)
+    lo, hi = c0 - R, c0 + R
+    for r in (max(8, res // 2), res):
+        pts, half = _carve(cams, dists, lo, hi, r)
+        if len(pts) == 0:
+            raise LtraceError("the masks carve away every voxel: cameras and masks disagree")
+        step = (hi - lo) / r
+        lo, hi = pts.min(0) - step, pts.max(0) + step
+    c = 0.5 * (pts.min(0) + pts.max(0))
+    return c, float(np.linalg.norm(pts - c, axis=1).max() + half)

@@ -1,0 +1,111 @@
+"""Readers on the real datasets under $LTRACE_DATA (default ../shared/data); skipped when absent."""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ltcli.cameras import decompose_projection
+from ltcli.datasets import read_source
+from ltcli.io.images import read_image
+from ltcli.datasets.normalize import Normalization, camera_axes_sphere, visual_hull_sphere
+from ltcli.rays import camera_rays
+
+DATA = Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+MV = DATA / "multiview"
+pytestmark = pytest.mark.data
+
+
+def _need(name: str) -> Path:
+    p = MV / name
+    if not p.is_dir():
+        pytest.skip(f"{p} not present")
+    return p
+
+
+def _ray_distance_to_origin(cam, mask: np.ndarray) -> np.ndarray:
+    """For the pixels where mask (H,W) is set: closest distance of the pixel's ray (t >= 0) to
+    the origin, (M,)."""
+    rows, cols = np.nonzero(mask)
+    o, d = camera_rays(cam, np.stack([cols + 0.5, rows + 0.5], 1), dtype=np.float64)
+    t = np.maximum(-(o * d).sum(1), 0.0)
+    return np.linalg.norm(o + t[:, None] * d, axis=1)
+
+
+def test_lego_unit_sphere_contains_every_foreground_pixel():
+    src = read_source(_need("nerf_synthetic_lego_400"))
+    assert src.format == "blender"
+    counts = {s: sum(v.split == s for v in src.views) for s in ("train", "val", "test")}
+    assert counts == {"train": 100, "val": 8, "test": 192}
+    with ThreadPoolExecutor(2) as ex:
+        alphas = list(ex.map(lambda v: read_image(v.image)[..., 3], src.views))
+    norm = Normalization.from_sphere(*visual_hull_sphere([v.camera for v in src.views], alphas), "visual_hull")
+    worst = 0.0
+    for v, a in zip(src.views, alphas):
+        cam = norm.camera(v.camera)
+        assert np.linalg.norm(cam.center) > 1.0          # every camera outside the unit sphere
+        fg = a > 0.5
+        assert fg.any()
+        worst = max(worst, float(_ray_distance_to_origin(cam, fg).max()))
+    assert worst < 1.0
+    assert worst > 0.8        # and the sphere is not loose
+
+
+def test_dtu_decomposition_reproduces_world_mat_and_masks_fit_scale_mat_sphere():
+    root = _need("dtu_scan24_neus")
+    npz = np.load(root / "cameras_sphere.npz")
+    n = 0
+    for k in npz.files:
+        if not k.startswith("world_mat_") or k.startswith("world_mat_inv"):
+            continue
+        P = npz[k][:3].astype(np.float64)
+        K, R, t, lam = decompose_projection(P)
+        assert np.all(np.diag(K) > 0) and np.linalg.det(R) == pytest.approx(1.0)
+        rec = lam * K @ np.hstack([R, t[:, None]])
+        assert np.abs(rec - P).max() <= 1e-6 * np.abs(P).max()
+        n += 1
+    assert n == 49
+    src = read_source(root)
+    assert len(src.views) == 13 and "13 of 49" in src.notes[0]
+    scale, center = src.given_normalization
+    norm = Normalization(scale, center, "given")
+    for v in src.views:
+        # world_mat_i's own projection of a point equals the converted camera's (+0.5 px shift)
+        i = int(v.name)
+        p = np.array([[5.0, -20.0, 600.0]])
+        h = npz[f"world_mat_{i}"][:3].astype(np.float64) @ np.append(p[0], 1.0)
+        np.testing.assert_allclose(v.camera.project(p)[0][0], h[:2] / h[2] + 0.5, atol=1e-6)
+        fg = read_image(v.mask)[..., 0] > 0.5
+        sub = np.zeros_like(fg)
+        sub[::3, ::3] = fg[::3, ::3]                      # every 9th pixel keeps the test fast
+        assert sub.any() and _ray_distance_to_origin(norm.camera(v.camera), sub).max() < 1.0
+
+
+def test_fox_undistortion_round_trip_and_camera_sphere():
+    src = read_source(_need("instant_ngp_fox"))
+    assert src.format == "ngp" and len(src.views) == 67
+    cam = src.views[0].camera
+    assert cam.distortion is not None
+    v, u = np.mgrid[0:cam.height + 1:8, 0:cam.width + 1:8]
+    px = np.stack([u.ravel(), v.ravel()], 1).astype(np.float64)
+    back = cam.normalized_to_pixels(cam.pixels_to_normalized(px))
+    assert np.abs(back - px).max() < 1e-4
+    center, radius = camera_axes_sphere([v.camera for v in src.views])
+    norm = Normalization.from_sphere(center, radius, "camera_axes")
+    for view in src.views:
+        c = norm.camera(view.camera)
+        assert np.linalg.norm(c.center) > 1.0
+        # the unit sphere is seen whole: its silhouette points project inside the image
+        d = c.c2w[:3, 2]
+        e1 = np.cross(d, [0.3, 0.5, 0.8])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(d, e1)
+        ang = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+        ring = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
+        uv, z = c.project(ring)
+        assert np.all(z > 0)
+        assert np.all((uv >= 0) & (uv <= [c.width, c.height]))
