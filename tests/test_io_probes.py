@@ -42,13 +42,17 @@ def test_read_probe_validates(tmp_path: Path):
         probes.read_probe(tmp_path / "p.png")
 
 
-def test_hdr_probe_reads_linear(tmp_path: Path):
-    img = np.random.default_rng(0).random((4, 8, 3)).astype(np.float32) * 50
+def test_hdr_probe_reads_linear_and_truncated_fails(tmp_path: Path):
+    img = np.random.default_rng(0).random((64, 128, 3)).astype(np.float32) * 50
     p = tmp_path / "p.hdr"
     images.write_image(p, img)
     back = probes.read_probe(p)
     # RGBE: one shared exponent, 8-bit mantissas -> error below 2^-7 of the pixel's largest channel
     assert (np.abs(back - img) <= img.max(axis=2, keepdims=True) * 2 ** -7).all()
+    t = tmp_path / "t.hdr"
+    t.write_bytes(p.read_bytes()[: p.stat().st_size * 3 // 4])
+    with pytest.raises(LtraceError, match="t.hdr"):
+        probes.read_probe(t)
 
 
 def test_box_is_exact_block_mean_when_sizes_divide():
