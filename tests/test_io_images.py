@@ -1,5 +1,6 @@
 """Images: sRGB curve against IEC 61966-2-1, PNG round trips, bad files."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -111,3 +112,21 @@ def test_bad_writes_raise_and_leave_nothing(tmp_path: Path):
     with pytest.raises(LtraceError, match="does not exist"):
         images.write_png(tmp_path / "no" / "x.png", np.zeros((2, 2), dtype=np.float32))
     assert list(tmp_path.iterdir()) == []
+
+
+DATA = Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+LEGO = DATA / "multiview" / "nerf_synthetic_lego_400" / "train" / "r_0.png"
+
+
+@pytest.mark.data
+@pytest.mark.skipif(not LEGO.is_file(), reason="no ../shared/data lego")
+def test_real_rgba_png_matches_pillow_unpremultiplied():
+    """NeRF-synthetic RGBA PNG: values as stored (straight alpha), bit-exact against Pillow."""
+    from PIL import Image
+
+    ref = np.asarray(Image.open(LEGO).convert("RGBA"))
+    ours = images.read_image(LEGO)
+    assert ours.shape == ref.shape
+    assert np.array_equal(np.round(ours * 255).astype(np.uint8), ref)
+    soft = (ref[..., 3] > 0) & (ref[..., 3] < 255)
+    assert soft.any()                       # edge pixels with partial alpha exist and were not premultiplied
