@@ -68,6 +68,8 @@ def test_half_overflow_rejected_not_inf(tmp_path: Path):
     assert not p.exists()
     exr.write_exr(p, data, half=False)
     assert exr.read_exr(p)[0]["G"][0, 1] == 70000.0
+    with pytest.raises(LtraceError, match="float32"):
+        exr.write_exr(p, {"R": np.array([[1e39]])}, half=False)      # float64 beyond float32: not inf
     exr.write_exr(p, {"R": data["R"]}, half=True)                   # exactly the half max is fine
     assert exr.read_exr(p)[0]["R"][0, 1] == 65504.0
 

@@ -82,8 +82,6 @@ def _check_attrs(path: Path, attrs: dict[str, AttrValue]) -> dict[str, AttrValue
 def _check_channels(path: Path, channels: dict[str, np.ndarray], half: bool) -> dict[str, np.ndarray]:
     if not channels:
         raise LtraceError(f"cannot write {path}: no channels given")
-    dtype = np.float16 if half else np.float32
-    limit = HALF_MAX if half else _FLOAT32_MAX
     shape = None
     out: dict[str, np.ndarray] = {}
     for name, arr in channels.items():
@@ -99,13 +97,17 @@ def _check_channels(path: Path, channels: dict[str, np.ndarray], half: bool) -> 
             raise LtraceError(f"cannot write {path}: channel {name!r} has shape {a.shape}, others {shape}")
         if not np.issubdtype(a.dtype, np.floating) and not np.issubdtype(a.dtype, np.integer):
             raise LtraceError(f"cannot write {path}: channel {name!r} has non-numeric dtype {a.dtype}")
-        if not np.isfinite(a).all():
-            raise LtraceError(f"cannot write {path}: channel {name!r} contains NaN or inf")
-        peak = float(np.abs(a).max())
-        if peak > limit:
-            kind = "half (max 65504); write with half=False" if half else "float32"
-            raise LtraceError(f"cannot write {path}: channel {name!r} has |value| {peak:g} beyond {kind}")
-        out[name] = np.ascontiguousarray(a.astype(dtype))
+        with np.errstate(over="ignore"):
+            a32 = np.ascontiguousarray(a, dtype=np.float32)   # one pass; float64 beyond float32 -> inf
+        lo, hi = float(a32.min()), float(a32.max())          # NaN propagates through min/max
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            raise LtraceError(f"cannot write {path}: channel {name!r} contains NaN or inf "
+                              "(or values beyond the float32 range)")
+        peak = max(-lo, hi)
+        if half and peak > HALF_MAX:
+            raise LtraceError(f"cannot write {path}: channel {name!r} has |value| {peak:g} beyond "
+                              "half (max 65504); write with half=False")
+        out[name] = a32.astype(np.float16) if half else a32
     return out
 
 
