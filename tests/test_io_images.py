@@ -85,6 +85,7 @@ def test_write_image_exr_by_extension(tmp_path: Path):
     images.write_image(p, img)
     assert np.array_equal(images.read_image(p), img)
     assert (tmp_path / "img.png").is_file()                           # preview beside the EXR
+    assert p.stat().st_mode & 0o777 == 0o644                          # not mkstemp's 0600
 
 
 def test_truncated_and_garbled_files_raise(tmp_path: Path):

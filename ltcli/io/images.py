@@ -36,7 +36,7 @@ SRGB_GAMMA = 2.4
 SRGB_OFFSET = 0.055
 
 _FLOAT_BASETYPES = (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
-_LDR_EXTENSIONS = {".png": 8, ".jpg": 8, ".jpeg": 8}
+_JPEG_EXTENSIONS = (".jpg", ".jpeg")
 
 
 def _float_dtype(x: np.ndarray) -> type:
@@ -150,6 +150,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, 0o644)                     # mkstemp makes 0600; artifacts are shared files
         os.replace(tmp, dst)
     finally:
         if os.path.exists(tmp):
@@ -192,10 +193,13 @@ def write_png(path: str | os.PathLike, linear_or_srgb: np.ndarray, *, srgb_encod
     p = Path(path)
     if bits not in (8, 16):
         raise LtraceError(f"cannot write {p}: PNG bit depth must be 8 or 16, got {bits}")
-    img = _encode(_as_hwc(linear_or_srgb, p), srgb_encode)
-    top = 2 ** bits - 1
-    q = np.round(np.clip(img, 0.0, 1.0) * top).astype(np.uint8 if bits == 8 else np.uint16)
-    _write_oiio(p, q, "uint8" if bits == 8 else "uint16")
+    _write_quantized(p, _encode(_as_hwc(linear_or_srgb, p), srgb_encode), bits)
+
+
+def _write_quantized(path: Path, img: np.ndarray, bits: int) -> None:
+    """Clip (H, W, C) values to [0, 1], round to ``bits``-bit codes and write through OIIO."""
+    q = np.round(np.clip(img, 0.0, 1.0) * (2 ** bits - 1)).astype(np.uint8 if bits == 8 else np.uint16)
+    _write_oiio(path, q, "uint8" if bits == 8 else "uint16")
 
 
 def write_image(path: str | os.PathLike, img: np.ndarray) -> None:
@@ -209,9 +213,8 @@ def write_image(path: str | os.PathLike, img: np.ndarray) -> None:
     img = _as_hwc(img, p)
     if ext == ".png":
         write_png(p, img)
-    elif ext in _LDR_EXTENSIONS:
-        q = np.round(np.clip(_encode(img, True), 0.0, 1.0) * 255).astype(np.uint8)
-        _write_oiio(p, q, "uint8")
+    elif ext in _JPEG_EXTENSIONS:
+        _write_quantized(p, _encode(img, True), 8)
     elif ext == ".exr":
         from ltcli.io import exr  # local: exr imports this module for its PNG previews
 
