@@ -1,6 +1,6 @@
 """Lat-long light probes: read (EXR or Radiance .hdr), validate, resample, rotate.
 
-A probe is linear float32 (H, W, 3), H x W = 1 x 2 (lat-long), in the orientation of
+A probe is linear float32 (H, W, 3) with W = 2H (lat-long), in the orientation of
 ``ltcli/lights.py`` (+Z up, row 0 = zenith, the image centre faces +X, u = 0.25 faces +Y):
 the Blender / Poly Haven convention, so a downloaded HDRI lights a scene here as it does in
 Blender.
@@ -29,13 +29,15 @@ What NeRFactor's 16 x 32 probes are (``nerfactor_16x32/*.hdr``, measured against
 1024 x 512 ``blender_studiolights/*.exr`` in tests/test_io_probes.py): the same panoramas in
 the same orientation (best correlation at zero azimuth shift, no flip), downsampled with the
 tent filter above: per-pixel correlation with our "nerfactor" resampling is 0.9996 (city),
-0.9999+ (courtyard, forest, sunset), 0.999 (sunrise), 0.99 (night, interior), 0.975 (studio);
-with the "box" resampling only 0.76-0.99, because the tent halves the suns. Several probes
-also carry a *global* scale relative to the Blender EXRs: the ratio of means (.hdr / .exr) is
-0.70 for forest and 0.47 for studio, 1.10 interior, 1.13 night, 1.06 sunrise, within 2% for
-city, courtyard and sunset. So NeRFactor's relighting ground truth was lit by differently
-exposed (and blurred) probes than the EXRs Blender ships: compare relighting against
-NeRFactor's renders only with NeRFactor's .hdr probes, or align per channel.
+0.9998-1.0000 (courtyard, forest, sunset), 0.9985 (sunrise), 0.993 (night), 0.986 (interior),
+0.975 (studio); with the "box" resampling only 0.76-0.99, because the tent halves the suns.
+Several probes also carry a *global* scale relative to the Blender EXRs: the ratio of means
+(.hdr / .exr) is 0.70 for forest, 0.47 for studio, 1.10 interior, 1.14 night, 1.06 sunrise,
+within 2 % for city, courtyard and sunset (why is unknown: perhaps an older export of the
+panoramas). So the 16 x 32 lights NeRFactor relights with are not an area-downsample of the
+EXRs Blender ships now. To compare with NeRFactor's numbers use the .hdr probes as they are
+(or align per channel); to relight against our own Mitsuba ground truth rendered from an EXR,
+resample that same EXR with "sphere".
 
 Negative texels (lossy DWAB compression leaves values down to about -2e-3) are clamped to 0
 and counted in a ``ProbeReport``; NaN/inf, a non-2:1 aspect and empty images are errors.
