@@ -1,0 +1,144 @@
+"""Mesh extraction from an SDF: chunked sampling, marching cubes in slabs, normals, colors, turntable.
+
+Memory stays bounded whatever the resolution: the SDF is sampled one slab of x-slices at a
+time (``slab`` slices plus one shared slice), each slab is meshed by scikit-image's marching
+cubes, and the slab meshes are joined by merging the identical vertices of the shared slices.
+Frames: the box and the vertices are in the SDF's frame (the normalized world frame for fitted
+surfaces); grid index (i, j, k) sits at ``lo + (hi - lo) * (i, j, k) / (res - 1)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from skimage.measure import marching_cubes
+
+from ltcli.errors import LtraceError
+from ltcli.sdf.base import SDF
+
+
+def _axis(lo: np.ndarray, hi: np.ndarray, res: int, k: int) -> np.ndarray:
+    return np.linspace(lo[k], hi[k], res)
+
+
+def sdf_slabs(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, slab: int = 32
+              ) -> Iterator[tuple[int, np.ndarray]]:
+    """Yield (x0, values (n, res, res) float32 indexed [x, y, z]) covering x-slices x0..x0+n-1,
+    consecutive slabs sharing one slice; sampled in float32 chunks of one slice at a time."""
+    if res < 2:
+        raise LtraceError(f"grid resolution must be >= 2, got {res}")
+    xs, ys, zs = (_axis(lo, hi, res, k) for k in range(3))
+    yy, zz = np.meshgrid(ys, zs, indexing="ij")
+    plane = np.stack([yy.ravel(), zz.ravel()], -1).astype(np.float32)
+    x0 = 0
+    while x0 < res - 1:
+        x1 = min(res - 1, x0 + slab)
+        vals = np.empty((x1 - x0 + 1, res, res), np.float32)
+        for i, x in enumerate(xs[x0:x1 + 1]):
+            pts = np.concatenate([np.full((plane.shape[0], 1), x, np.float32), plane], 1)
+            vals[i] = sdf(torch.from_numpy(pts)).numpy().reshape(res, res)
+        if not np.isfinite(vals).all():
+            raise LtraceError("the SDF returned NaN or inf values; the surface checkpoint is broken")
+        yield x0, vals
+        x0 = x1
+
+
+def extract_mesh(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, *, level: float = 0.0, slab: int = 32,
+                 largest_component: bool = False, grid_out: np.ndarray | None = None) -> trimesh.Trimesh:
+    """Marching cubes of ``sdf`` = ``level`` over the box [lo, hi] at res^3 samples.
+
+    Faces are oriented outward (normals point to increasing SDF); vertex normals are the
+    normalized SDF gradient at the vertices. ``grid_out`` (res, res, res), if given, receives the
+    samples in [z, y, x] order (``ltcli.sdf.GridSDF`` layout; may be a ``np.memmap``).
+    Raises LtraceError when the level set is empty."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    spacing = (hi - lo) / (res - 1)
+    verts, faces, n_v = [], [], 0
+    for x0, vals in sdf_slabs(sdf, res, lo, hi, slab):
+        if grid_out is not None:
+            grid_out[:, :, x0:x0 + vals.shape[0]] = vals.transpose(2, 1, 0)
+        if vals.min() > level or vals.max() < level:
+            continue
+        v, f, _, _ = marching_cubes(vals, level=level, spacing=tuple(spacing))
+        v = v + lo + np.array([x0 * spacing[0], 0.0, 0.0])
+        verts.append(v)
+        faces.append(f + n_v)                   # skimage winds them outward (toward increasing values)
+        n_v += len(v)
+    if not verts:
+        raise LtraceError(f"the SDF has no zero crossing in the box {lo.tolist()}..{hi.tolist()} at {res}^3 "
+                          "(empty or unconverged surface)")
+    mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
+    mesh.merge_vertices(digits_vertex=9)
+    mesh.remove_unreferenced_vertices()
+    if largest_component:
+        parts = mesh.split(only_watertight=False)
+        mesh = max(parts, key=lambda m: len(m.faces))
+    g = sdf.gradient(torch.from_numpy(np.asarray(mesh.vertices, np.float32))).numpy().astype(np.float64)
+    mesh.vertex_normals = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+    return mesh
+
+
+def vertex_colors(mesh: trimesh.Trimesh, radiance) -> np.ndarray:
+    """sRGB uint8 (V, 4) colors from ``radiance(points (V,3), view_dirs (V,3)) -> linear (V,3)``,
+    each vertex seen head-on (view direction = -normal)."""
+    from ltcli.io.images import linear_to_srgb
+
+    v = torch.from_numpy(np.asarray(mesh.vertices, np.float32))
+    d = -torch.from_numpy(np.asarray(mesh.vertex_normals, np.float32))
+    rgb = linear_to_srgb(np.clip(radiance(v, d).numpy(), 0.0, 1.0))
+    return np.concatenate([np.round(rgb * 255), np.full((len(rgb), 1), 255)], 1).astype(np.uint8)
+
+
+def turntable(mesh: trimesh.Trimesh, n_views: int = 6, size: int = 256, elevation_deg: float = 25.0) -> np.ndarray:
+    """A row of ``n_views`` renders (size, n_views * size, 3) sRGB-encoded floats in [0, 1],
+    cameras orbiting +Z around the mesh's bounding-sphere centre, Lambert shading from a
+    head light (vertex colors when the mesh has them, grey otherwise), white background."""
+    from trimesh.ray.ray_triangle import RayMeshIntersector as PyIntersector
+    try:
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    except ImportError:  # pragma: no cover - embreex missing
+        RayMeshIntersector = PyIntersector
+    centre = mesh.bounding_sphere.primitive.center
+    radius = float(mesh.bounding_sphere.primitive.radius)
+    dist = radius / np.sin(np.radians(20.0))
+    ray = RayMeshIntersector(mesh)
+    has_color = mesh.visual.kind == "vertex"
+    colors = np.asarray(mesh.visual.vertex_colors[:, :3], np.float64) / 255.0 if has_color else None
+    t = (np.arange(size) + 0.5) / size * 2 - 1
+    px, py = np.meshgrid(t, -t)
+    tan = np.tan(np.radians(20.0))
+    out = []
+    el = np.radians(elevation_deg)
+    for k in range(n_views):
+        az = 2 * np.pi * k / n_views
+        eye = centre + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        fwd = (centre - eye) / np.linalg.norm(centre - eye)
+        right = np.cross(fwd, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, fwd)
+        d = fwd + tan * (px[..., None] * right + py[..., None] * up)
+        d = (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(-1, 3)
+        o = np.broadcast_to(eye, d.shape)
+        img = np.ones((size * size, 3))
+        tri, idx = ray.intersects_id(o, d, multiple_hits=False)[:2]
+        if len(tri):
+            n = mesh.face_normals[tri]
+            shade = np.abs((n * d[idx]).sum(-1))[:, None]
+            base = colors[mesh.faces[tri]].mean(1) if has_color else np.full((len(tri), 3), 0.8)
+            img[idx] = np.clip(base * (0.25 + 0.75 * shade), 0, 1)
+        out.append(img.reshape(size, size, 3))
+    return np.concatenate(out, axis=1)
+
+
+def save_mesh_file(path: Path, mesh: trimesh.Trimesh) -> None:
+    """Export by extension (.ply, .obj, .glb) through a temporary file in the same folder."""
+    fmt = path.suffix.lower().lstrip(".")
+    if fmt not in ("ply", "obj", "glb"):
+        raise LtraceError(f"mesh format must be ply, obj or glb, got '{fmt}'")
+    tmp = path.with_name(path.stem + ".tmp." + fmt)
+    mesh.export(tmp, file_type=fmt)
+    tmp.replace(path)

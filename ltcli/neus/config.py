@@ -1,0 +1,73 @@
+"""Training configuration (dataclass) and the ``fast`` / ``paper`` presets."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import asdict, dataclass
+
+from ltcli.errors import LtraceError
+from ltcli.fields.config import FieldConfig
+from ltcli.neus.renderer import RenderConfig
+from ltcli.neus.schedule import PAPER_FINAL_RATIO, PAPER_WARMUP_FRAC
+
+PRESETS = ("fast", "paper")
+
+
+@dataclass
+class TrainConfig:
+    """Everything that determines a training run (with the seed and the data, bit for bit on CPU).
+
+    Learning rates are peaks of the schedule (warm-up, then cosine decay to ``final_lr_ratio``);
+    ``lr_grid`` applies to dense-grid tables, ``lr`` to everything else."""
+
+    preset: str = "fast"
+    iters: int = 3000
+    batch_rays: int = 512
+    lr: float = 5e-4
+    lr_grid: float = 1e-2
+    warmup_frac: float = PAPER_WARMUP_FRAC
+    final_lr_ratio: float = PAPER_FINAL_RATIO
+    anneal_frac: float = 50.0 / 300.0          # NeuS: cos anneal over the first 50k of 300k
+    eikonal_weight: float = 0.1
+    eikonal_random_points: int = 0            # extra uniform points in the box for the eikonal term
+    mask_weight: float = 0.1
+    smooth_weight: float = 0.0                # grid smoothness prior (grid fields only)
+    color_loss_on: str = "all"                # "all" pixels (composited on the background) | "mask"
+    seed: int = 0
+    val_every: int = 500
+    val_max_side: int = 100                   # validation renders are downscaled to this side
+    ckpt_every: int = 500
+    patience: int = 0                         # early stop after this many validations without gain (0: off)
+    min_delta_db: float = 0.05
+    field: FieldConfig = dataclasses.field(default_factory=FieldConfig)
+    render: RenderConfig = dataclasses.field(default_factory=RenderConfig)
+
+    def to_dict(self) -> dict:
+        """JSON-ready nested dict."""
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "TrainConfig":
+        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        d = dict(d)
+        bad = set(d) - set(TrainConfig.__dataclass_fields__)
+        if bad:
+            raise LtraceError(f"unknown training config keys: {sorted(bad)}")
+        fcfg = FieldConfig.from_dict(d.pop("field", {}))
+        rcfg = RenderConfig(**d.pop("render", {}))
+        return TrainConfig(field=fcfg, render=rcfg, **d)
+
+
+def preset(name: str) -> TrainConfig:
+    """``fast``: dense-grid field for CPUs; ``paper``: supplementary §3 (8x256 MLP, 1024 rays,
+    150k iterations, 5e-4 -> 5e-5, 64 + 64 samples)."""
+    if name == "fast":
+        return TrainConfig(preset="fast", iters=3000, batch_rays=512, lr=5e-3, lr_grid=2e-2, warmup_frac=0.02,
+                           anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048, smooth_weight=1e-4,
+                           field=FieldConfig(kind="grid"),
+                           render=RenderConfig(n_samples=48, n_importance=48, up_sample_steps=3))
+    if name == "paper":
+        return TrainConfig(preset="paper", iters=150_000, batch_rays=1024, lr=5e-4, lr_grid=5e-4,
+                           field=FieldConfig(kind="mlp"), render=RenderConfig(64, 64, 4), val_every=5000,
+                           ckpt_every=5000)
+    raise LtraceError(f"unknown preset '{name}' (choose from {', '.join(PRESETS)})")

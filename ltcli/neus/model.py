@@ -1,0 +1,21 @@
+"""A NeuS model: a surface field and the learned logistic sharpness ``s`` (inverse std)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ltcli.fields.base import SurfaceField
+
+
+class NeuSModel(nn.Module):
+    """``field`` plus ``variance`` with ``s = exp(10 * variance)`` (NeuS' SingleVarianceNetwork)."""
+
+    def __init__(self, field: SurfaceField, init_variance: float = 0.3) -> None:
+        super().__init__()
+        self.field = field
+        self.variance = nn.Parameter(torch.tensor(float(init_variance)))
+
+    def inv_s(self) -> torch.Tensor:
+        """Scalar sharpness s (1/length units), clipped to [1e-6, 1e6]."""
+        return torch.exp(self.variance * 10.0).clamp(1e-6, 1e6)

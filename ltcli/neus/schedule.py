@@ -1,0 +1,31 @@
+"""Learning-rate and annealing schedules, scaled to the iteration count.
+
+The paper (supplementary §3.2): linear warm-up from 0 over the first 5k of 150k iterations,
+then cosine decay to 1/10 of the peak (5e-4 -> 5e-5). ``warmup_frac = 5000 / 150000``.
+"""
+
+from __future__ import annotations
+
+import math
+
+PAPER_WARMUP_FRAC = 5000.0 / 150000.0
+PAPER_FINAL_RATIO = 5e-5 / 5e-4
+
+
+def lr_factor(step: int, total: int, warmup_frac: float = PAPER_WARMUP_FRAC,
+              final_ratio: float = PAPER_FINAL_RATIO) -> float:
+    """Multiplier of the peak learning rate at ``step`` (0-based) of ``total``.
+
+    ``step / warmup`` during warm-up (``warmup = round(total * warmup_frac)``), then
+    ``final + (1 - final) * (1 + cos(pi * p)) / 2`` with p the progress through the rest."""
+    warmup = int(round(total * warmup_frac))
+    if step < warmup:
+        return step / warmup
+    p = min(1.0, (step - warmup) / max(total - warmup, 1))
+    return final_ratio + (1.0 - final_ratio) * 0.5 * (1.0 + math.cos(math.pi * p))
+
+
+def cos_anneal_ratio(step: int, total: int, anneal_frac: float) -> float:
+    """NeuS' cosine-annealing ratio: 0 -> 1 linearly over ``anneal_frac * total`` steps."""
+    end = anneal_frac * total
+    return 1.0 if end <= 0 else min(1.0, step / end)

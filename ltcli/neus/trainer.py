@@ -1,0 +1,232 @@
+"""NeuS training loop: seeded, deterministic on CPU, atomically checkpointed, resumable bit for bit.
+
+Every random draw (ray batch, sample perturbation, eikonal points) comes from one
+``torch.Generator`` whose state is saved in the checkpoint with the model, the optimizer, the
+step and the history, so a run stopped after k steps and resumed ends with the same parameters
+as one uninterrupted run (same device, same thread count).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ltcli.errors import LtraceError
+from ltcli.fields import build_field
+from ltcli.neus.config import TrainConfig
+from ltcli.neus.model import NeuSModel
+from ltcli.neus.renderer import render_rays
+from ltcli.metrics.image import psnr
+from ltcli.neus.report import save_curve_png, save_validation_png
+from ltcli.neus.schedule import cos_anneal_ratio, lr_factor
+from ltcli.neus.views import RayBank, ViewRays, render_view
+
+CHECKPOINT = "checkpoint.pt"
+
+
+@dataclass
+class TrainResult:
+    """What a call to :meth:`Trainer.train` ended with."""
+
+    step: int
+    finished: bool          # reached cfg.iters or stopped early (not merely paused)
+    early_stopped: bool
+    best_val_psnr: float
+    wall_s: float
+
+
+def _atomic_torch_save(obj: dict, path: Path) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+class Trainer:
+    """Trains a :class:`NeuSModel` on a :class:`RayBank`; writes into ``out_dir``:
+    ``checkpoint.pt``, ``val/step_NNNNNN.png``, ``curve.png``."""
+
+    def __init__(self, cfg: TrainConfig, train: RayBank, val_views: list[ViewRays], background: torch.Tensor,
+                 out_dir: Path, *, device: torch.device | str = "cpu", progress: bool = True) -> None:
+        if len(train) == 0:
+            raise LtraceError("no training rays (the dataset has no train views?)")
+        if cfg.color_loss_on not in ("all", "mask"):
+            raise LtraceError(f"color_loss_on must be 'all' or 'mask', got '{cfg.color_loss_on}'")
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.train_rays = RayBank(*(t.to(self.device) for t in (train.origins, train.dirs, train.rgb, train.alpha)))
+        self.val_views = val_views
+        self.background = background.to(self.device, torch.float32)
+        self.out_dir = Path(out_dir)
+        self.progress = progress
+        torch.manual_seed(cfg.seed)
+        self.model = NeuSModel(build_field(cfg.field)).to(self.device)
+        tables = {id(p) for p in self.model.field.table_parameters()}
+        groups = [{"params": [p for p in self.model.parameters() if id(p) not in tables], "base_lr": cfg.lr}]
+        if tables:
+            groups.append({"params": self.model.field.table_parameters(), "base_lr": cfg.lr_grid, "eps": 1e-15})
+        self.optim = torch.optim.Adam(groups, lr=cfg.lr, betas=(0.9, 0.99))
+        self.gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        self.step = 0
+        self.history: list[dict] = []
+        self.best_val = -math.inf
+        self.stale = 0
+        self.early_stopped = False
+        self.wall_s = 0.0
+
+    # ------------------------------------------------------------------ checkpoints
+    def state(self) -> dict:
+        """Everything needed to continue bit for bit."""
+        return {"step": self.step, "model": self.model.state_dict(), "optim": self.optim.state_dict(),
+                "generator": self.gen.get_state(), "history": self.history, "best_val": self.best_val,
+                "stale": self.stale, "early_stopped": self.early_stopped, "wall_s": self.wall_s,
+                "config": self.cfg.to_dict()}
+
+    def save_checkpoint(self) -> Path:
+        """Write ``checkpoint.pt`` atomically (temp file + rename)."""
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        path = self.out_dir / CHECKPOINT
+        _atomic_torch_save(self.state(), path)
+        return path
+
+    def load_checkpoint(self, path: Path) -> None:
+        """Restore a checkpoint written by :meth:`save_checkpoint` with the same config."""
+        try:
+            ck = torch.load(path, map_location=self.device, weights_only=False)
+        except Exception as exc:  # noqa: BLE001 - any unreadable file is one user-facing error
+            raise LtraceError(f"cannot read checkpoint {path}: {type(exc).__name__}") from None
+        if ck.get("config") != self.cfg.to_dict():
+            raise LtraceError(f"checkpoint {path} was trained with another configuration; rerun without --resume")
+        self.model.load_state_dict(ck["model"])
+        self.optim.load_state_dict(ck["optim"])
+        self.gen.set_state(ck["generator"])
+        self.step, self.history = int(ck["step"]), list(ck["history"])
+        self.best_val, self.stale = float(ck["best_val"]), int(ck["stale"])
+        self.early_stopped, self.wall_s = bool(ck["early_stopped"]), float(ck["wall_s"])
+
+    # ------------------------------------------------------------------ one step
+    def train_step(self) -> dict[str, float]:
+        """One optimization step on a random batch; returns loss terms and batch PSNR."""
+        cfg, rays = self.cfg, self.train_rays
+        self.model.field.set_progress(self.step, cfg.iters)
+        factor = lr_factor(self.step, cfg.iters, cfg.warmup_frac, cfg.final_lr_ratio)
+        for g in self.optim.param_groups:
+            g["lr"] = g["base_lr"] * factor
+        idx = torch.randint(len(rays), (cfg.batch_rays,), generator=self.gen, device=self.device)
+        rgb, alpha = rays.rgb[idx], rays.alpha[idx]
+        out = render_rays(self.model.field, self.model.inv_s(), rays.origins[idx], rays.dirs[idx], self.background,
+                          cfg.render, cos_anneal_ratio=cos_anneal_ratio(self.step, cfg.iters, cfg.anneal_frac),
+                          perturb=True, generator=self.gen, create_graph=True)
+        err = (out["color"] - rgb).abs()
+        if cfg.color_loss_on == "mask":
+            color_loss = (err * alpha[:, None]).sum() / (3.0 * alpha.sum() + 1e-5)
+        else:
+            color_loss = err.mean()
+        eik = out["eikonal"]
+        if cfg.eikonal_random_points > 0:
+            lo, hi = torch.tensor(cfg.field.aabb, device=self.device, dtype=torch.float32)
+            x = lo + (hi - lo) * torch.rand(cfg.eikonal_random_points, 3, generator=self.gen, device=self.device)
+            _, g, _ = self.model.field.sdf_gradient(x, create_graph=True)
+            eik = 0.5 * (eik + (g.norm(dim=-1) - 1.0).square().mean())
+        loss = color_loss + cfg.eikonal_weight * eik
+        terms = {"color": float(color_loss.detach()), "eikonal": float(eik.detach())}
+        if cfg.mask_weight > 0:
+            mask_loss = F.binary_cross_entropy(out["weight_sum"].clamp(1e-3, 1 - 1e-3), alpha.clamp(0, 1))
+            loss = loss + cfg.mask_weight * mask_loss
+            terms["mask"] = float(mask_loss.detach())
+        if cfg.smooth_weight > 0 and hasattr(self.model.field, "smoothness"):
+            sm = self.model.field.smoothness()
+            loss = loss + cfg.smooth_weight * sm
+            terms["smooth"] = float(sm.detach())
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optim.step()
+        self.step += 1
+        mse = float((out["color"].detach().clamp(0, 1) - rgb).square().mean())
+        terms.update(loss=float(loss.detach()), psnr=-10.0 * math.log10(max(mse, 1e-12)), s=float(self.model.inv_s().detach()))
+        return terms
+
+    # ------------------------------------------------------------------ validation
+    def validate(self) -> float:
+        """Render the validation views (PNG of the first), return their mean PSNR (dB, sRGB, whole
+        image; inside the mask when the color loss is masked)."""
+        values = []
+        for i, view in enumerate(self.val_views):
+            r = render_view(self.model, view, self.background, self.cfg.render, hits=(i == 0))
+            mask = view.alpha.numpy() if self.cfg.color_loss_on == "mask" else None
+            values.append(psnr(r["color"], view.rgb.numpy(), mask))
+            if i == 0:
+                (self.out_dir / "val").mkdir(parents=True, exist_ok=True)
+                save_validation_png(self.out_dir / "val" / f"step_{self.step:06d}.png", r, view.rgb.numpy())
+        return float(np.mean(values)) if values else float("nan")
+
+    def _after_validation(self, value: float) -> None:
+        if value > self.best_val + self.cfg.min_delta_db:
+            self.best_val, self.stale = value, 0
+        else:
+            self.best_val = max(self.best_val, value)
+            self.stale += 1
+        if self.cfg.patience > 0 and self.stale >= self.cfg.patience:
+            self.early_stopped = True
+
+    # ------------------------------------------------------------------ loop
+    def train(self, max_steps: int | None = None) -> TrainResult:
+        """Train until ``cfg.iters`` (or early stop); ``max_steps`` pauses after that many steps
+        of this call (checkpoint written), to be continued by another Trainer with
+        :meth:`load_checkpoint`."""
+        cfg = self.cfg
+        stop_at = cfg.iters if max_steps is None else min(cfg.iters, self.step + max_steps)
+        bar = _Progress(self.progress, cfg.iters, self.step)
+        t0, wall0 = time.perf_counter(), self.wall_s
+        with bar:
+            while self.step < stop_at and not self.early_stopped:
+                terms = self.train_step()
+                self.wall_s = wall0 + time.perf_counter() - t0
+                if self.step % 10 == 0 or self.step == cfg.iters:
+                    self.history.append({"step": self.step, "loss": terms["loss"], "psnr": terms["psnr"],
+                                         "s": terms["s"], "wall_s": self.wall_s})
+                if cfg.val_every > 0 and self.val_views and (self.step % cfg.val_every == 0 or self.step == cfg.iters):
+                    v = self.validate()
+                    self.history.append({"step": self.step, "val_psnr": v, "wall_s": self.wall_s})
+                    self._after_validation(v)
+                    save_curve_png(self.out_dir / "curve.png", self.history)
+                if cfg.ckpt_every > 0 and self.step % cfg.ckpt_every == 0:
+                    self.save_checkpoint()
+                bar.update(self.step, terms, self.best_val, self.wall_s - wall0)
+        self.save_checkpoint()
+        finished = self.step >= cfg.iters or self.early_stopped
+        return TrainResult(self.step, finished, self.early_stopped, self.best_val, self.wall_s)
+
+
+class _Progress:
+    """Rich progress bar with loss, PSNR, s and time left (silent when disabled)."""
+
+    def __init__(self, enabled: bool, total: int, start: int) -> None:
+        self.enabled = enabled
+        if enabled:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+            self.p = Progress(TextColumn("fit-surface"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                              TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TextColumn("left"),
+                              TimeRemainingColumn())
+            self.task = self.p.add_task("fit", total=total, completed=start, info="")
+
+    def __enter__(self) -> "_Progress":
+        if self.enabled:
+            self.p.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.enabled:
+            self.p.__exit__(*exc)
+
+    def update(self, step: int, terms: dict[str, float], best_val: float, _elapsed: float) -> None:
+        if self.enabled:
+            val = f" val {best_val:.2f}" if math.isfinite(best_val) else ""
+            info = f"loss {terms['loss']:.4f} psnr {terms['psnr']:.2f}{val} s {terms['s']:.0f}"
+            self.p.update(self.task, completed=step, info=info)

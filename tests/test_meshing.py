@@ -1,0 +1,90 @@
+"""Marching cubes in slabs against analytic SDFs: vertex positions, normals, orientation, grid."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from ltcli.errors import LtraceError
+from ltcli.meshing import extract_mesh, save_mesh_file, turntable, vertex_colors
+from ltcli.sdf.base import SDF
+from ltcli.sdf.grid import GridSDF
+
+
+class Sphere(SDF):
+    def __init__(self, r: float, c=(0.0, 0.0, 0.0)) -> None:
+        self.r, self.c = r, torch.tensor(c)
+
+    def __call__(self, x):
+        return (x - self.c.to(x.dtype)).norm(dim=-1) - self.r
+
+
+class TwoSpheres(SDF):
+    """A big sphere and a small one, apart (two components)."""
+
+    def __call__(self, x):
+        a = (x - torch.tensor([-0.3, 0.0, 0.0])).norm(dim=-1) - 0.4
+        b = (x - torch.tensor([0.6, 0.0, 0.0])).norm(dim=-1) - 0.15
+        return torch.minimum(a, b)
+
+
+LO, HI = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
+
+
+@pytest.mark.parametrize("slab", [4, 7, 200])
+def test_sphere_mesh_vertices_lie_on_the_sphere_and_slabs_join_watertight(slab):
+    m = extract_mesh(Sphere(0.5, (0.1, -0.05, 0.02)), 48, LO, HI, slab=slab)
+    r = np.linalg.norm(m.vertices - [0.1, -0.05, 0.02], axis=1)
+    assert np.abs(r - 0.5).max() < 2.5e-3                     # voxel 0.0426: MC error << voxel
+    assert m.is_watertight                                     # slabs merged without cracks
+    assert m.volume == pytest.approx(4 / 3 * np.pi * 0.125, rel=0.01)   # positive: outward faces
+    n_true = (m.vertices - [0.1, -0.05, 0.02]) / r[:, None]
+    assert np.abs((m.vertex_normals * n_true).sum(1) - 1).max() < 1e-5
+
+
+def test_slab_count_does_not_change_the_mesh():
+    a = extract_mesh(Sphere(0.5), 33, LO, HI, slab=5)
+    b = extract_mesh(Sphere(0.5), 33, LO, HI, slab=64)
+    assert len(a.vertices) == len(b.vertices) and len(a.faces) == len(b.faces)
+    assert np.allclose(np.sort(a.vertices, axis=0), np.sort(b.vertices, axis=0), atol=1e-9)
+
+
+def test_sdf_grid_output_is_a_gridsdf_of_the_same_function():
+    res = 33
+    grid = np.zeros((res, res, res), np.float32)
+    extract_mesh(Sphere(0.5, (0.2, 0.0, -0.1)), res, LO, HI, slab=6, grid_out=grid)
+    g = GridSDF(grid, bound=1.0)
+    x = torch.rand(500, 3, generator=torch.Generator().manual_seed(0)) * 1.6 - 0.8
+    assert torch.allclose(g(x), Sphere(0.5, (0.2, 0.0, -0.1))(x), atol=0.01)
+    assert np.allclose(grid, GridSDF.from_function(Sphere(0.5, (0.2, 0.0, -0.1)), res=res).values.numpy(), atol=1e-6)
+
+
+def test_largest_component_keeps_the_big_sphere():
+    m_all = extract_mesh(TwoSpheres(), 64, LO, HI)
+    m = extract_mesh(TwoSpheres(), 64, LO, HI, largest_component=True)
+    assert len(m_all.split(only_watertight=False)) == 2
+    assert np.linalg.norm(m.vertices - [-0.3, 0, 0], axis=1).max() < 0.41
+
+
+def test_empty_level_set_is_a_one_line_error():
+    with pytest.raises(LtraceError, match="no zero crossing"):
+        extract_mesh(Sphere(3.0), 16, LO, HI)
+
+
+def test_vertex_colors_turntable_and_export(tmp_path):
+    m = extract_mesh(Sphere(0.5), 32, LO, HI)
+    cols = vertex_colors(m, lambda x, d: torch.stack([(x[:, 0] > 0).float(), torch.zeros(len(x)), -d[:, 2] * 0 + 0.5], 1))
+    assert cols.shape == (len(m.vertices), 4)
+    assert set(np.unique(cols[:, 0])) == {0, 255} and np.all(cols[:, 1] == 0)
+    m.visual.vertex_colors = cols
+    img = turntable(m, n_views=3, size=48)
+    assert img.shape == (48, 144, 3)
+    assert img[0, 0].tolist() == [1.0, 1.0, 1.0] and img[24, 24].max() < 1.0   # background / object
+    for fmt in ("ply", "obj", "glb"):
+        save_mesh_file(tmp_path / f"m.{fmt}", m)
+        back = trimesh.load(tmp_path / f"m.{fmt}", force="mesh")
+        assert len(back.faces) == len(m.faces)
+    with pytest.raises(LtraceError, match="ply, obj or glb"):
+        save_mesh_file(tmp_path / "m.stl", m)

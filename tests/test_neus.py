@@ -1,0 +1,187 @@
+"""NeuS rendering and training against closed-form truths (analytic sphere SDF and renders)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import neus_sphere_scene as scene
+from ltcli.errors import LtraceError
+from ltcli.fields import FieldConfig, SurfaceField
+from ltcli.neus.config import TrainConfig, preset
+from ltcli.neus.hitpoints import render_hits
+from ltcli.neus.renderer import RenderConfig, render_rays
+from ltcli.neus.sampling import near_far_sphere, sample_pdf
+from ltcli.neus.schedule import cos_anneal_ratio, lr_factor
+from ltcli.neus.trainer import Trainer
+from ltcli.neus.views import RayBank
+
+
+class ExactSphere(SurfaceField):
+    """|x - c| - r with a constant color; the analytic reference field."""
+
+    def __init__(self, r: float = 0.5, color=(0.2, 0.4, 0.6)) -> None:
+        super().__init__()
+        self.r = r
+        self.c = torch.tensor(color)
+
+    def sdf_and_features(self, x):
+        return x.norm(dim=-1) - self.r, x.new_zeros(len(x), 0)
+
+    def sdf_gradient(self, x, *, create_graph):
+        return x.norm(dim=-1) - self.r, x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12), x.new_zeros(len(x), 0)
+
+    def radiance(self, x, normals, view_dirs, features):
+        return self.c.expand(len(x), 3)
+
+
+def _rays():
+    o = torch.tensor([[0.0, 0.0, -3.0], [0.0, 0.3, -3.0], [0.0, 0.9, -3.0], [2.0, 2.0, 2.0]])
+    d = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    return o, d
+
+
+def _analytic_depth(o, d, r=0.5):
+    b = (o * d).sum(-1)
+    disc = b ** 2 - ((o ** 2).sum(-1) - r ** 2)
+    return torch.where(disc > 0, -b - disc.clamp_min(0).sqrt(), torch.full_like(b, math.inf))
+
+
+def test_schedule_is_the_paper_schedule_scaled_to_the_iteration_count():
+    assert lr_factor(0, 150_000) == 0.0
+    assert lr_factor(2500, 150_000) == pytest.approx(0.5)
+    assert lr_factor(5000, 150_000) == pytest.approx(1.0)
+    assert lr_factor(150_000, 150_000) == pytest.approx(0.1)          # 5e-4 -> 5e-5
+    assert lr_factor(50, 1500) == pytest.approx(1.0)                  # same shape at 1/100 of the length
+    after = [lr_factor(s, 1500) for s in range(50, 1501, 50)]
+    assert all(a >= b for a, b in zip(after, after[1:]))
+    assert cos_anneal_ratio(0, 100, 0.5) == 0 and cos_anneal_ratio(25, 100, 0.5) == 0.5
+    assert cos_anneal_ratio(99, 100, 0.5) == 1.0 and cos_anneal_ratio(3, 100, 0.0) == 1.0
+
+
+def test_near_far_contains_the_sphere_chord():
+    o, d = _rays()
+    near, far = near_far_sphere(o, d, 1.0)
+    b = (o * d).sum(-1)
+    disc = (b ** 2 - ((o ** 2).sum(-1) - 1.0)).clamp_min(0).sqrt()
+    hit = disc > 0
+    assert bool((near[hit] <= -b[hit] - disc[hit] + 1e-6).all() & (far[hit] >= -b[hit] + disc[hit] - 1e-6).all())
+
+
+def test_sample_pdf_puts_samples_where_the_weight_is():
+    bins = torch.linspace(0, 1, 11).expand(2, 11)
+    w = torch.zeros(2, 10)
+    w[0, 3] = 1.0
+    w[1] = 1.0
+    z = sample_pdf(bins, w, 20)
+    assert bool(((z[0] >= 0.3 - 1e-3) & (z[0] <= 0.4 + 1e-3)).all())
+    assert torch.allclose(z[1], torch.linspace(0.025, 0.975, 20), atol=2e-3)   # uniform weight -> uniform
+
+
+def test_render_rays_on_the_exact_sphere_gives_analytic_opacity_depth_and_background():
+    field = ExactSphere()
+    o, d = _rays()
+    bg = torch.tensor([1.0, 1.0, 1.0])
+    out = render_rays(field, torch.tensor(1000.0), o, d, bg, RenderConfig(64, 64, 4, bound_radius=1.0))
+    t = _analytic_depth(o, d)
+    hit = torch.isfinite(t)
+    assert hit.tolist() == [True, True, False, False]
+    assert torch.allclose(out["weight_sum"][hit], torch.ones(2), atol=1e-3)
+    # NeuS' 1e-5 guard in alpha leaves 1e-5 opacity per sample on missed rays (128 samples)
+    assert torch.allclose(out["weight_sum"][~hit], torch.zeros(2), atol=128 * 1e-5 + 1e-6)
+    assert torch.allclose(out["depth"][hit], t[hit], atol=5e-3)
+    assert torch.allclose(out["color"][hit], field.c.expand(2, 3), atol=1e-3)
+    assert torch.allclose(out["color"][~hit], bg.expand(2, 3), atol=2e-3)
+    n_true = torch.nn.functional.normalize(o[hit] + t[hit, None] * d[hit], dim=-1)
+    assert torch.allclose(out["normal"][hit], n_true, atol=1e-2)
+    assert float(out["eikonal"]) == pytest.approx(0.0, abs=1e-10)
+
+
+def test_sphere_traced_hits_are_the_analytic_intersections():
+    o, d = _rays()
+    h = render_hits(ExactSphere(), o, d, torch.zeros(3), max_steps=200, eps=1e-6)
+    t = _analytic_depth(o, d)
+    assert h["hit"].tolist() == [True, True, False, False]
+    assert torch.allclose(h["depth"][:2], t[:2], atol=1e-5)
+    n_true = torch.nn.functional.normalize(o[:2] + t[:2, None] * d[:2], dim=-1)
+    assert torch.allclose(h["normal"][:2], n_true, atol=1e-4)
+    assert bool((h["depth"][2:] == 0).all())
+
+
+def _tiny_cfg(iters: int, **kw) -> TrainConfig:
+    cfg = preset("fast")
+    cfg.iters, cfg.batch_rays, cfg.val_every, cfg.ckpt_every = iters, 128, 0, 0
+    cfg.field = FieldConfig(kind="grid", sdf_resolutions=(12, 24), color_resolution=12, decoder_width=16)
+    cfg.render = RenderConfig(24, 24, 2)
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    return cfg
+
+
+def test_training_on_an_analytic_sphere_recovers_its_surface(tmp_path):
+    torch.set_num_threads(1)
+    vs = scene.views(10, 24)
+    cfg = _tiny_cfg(160, batch_rays=256)
+    cfg.field = FieldConfig(kind="grid", sdf_resolutions=(16, 32), color_resolution=16, init_radius=0.3)
+    cfg.render = RenderConfig(32, 32, 2)
+    tr = Trainer(cfg, RayBank.from_views(vs[1:]), vs[:1], scene.WHITE, tmp_path, progress=False)
+    x0 = torch.nn.functional.normalize(torch.randn(3000, 3, generator=torch.Generator().manual_seed(0)), dim=-1)
+    before = float(tr.model.field.sdf(scene.RADIUS * x0).detach().abs().mean())
+    res = tr.train()
+    err = tr.model.field.sdf(scene.RADIUS * x0).detach().abs()
+    assert before == pytest.approx(0.2, abs=1e-5)                  # init radius 0.3 vs truth 0.5
+    assert res.finished and res.step == 160
+    # one pixel of these 24 px views spans ~0.08 world units at the sphere: the zero level must be
+    # recovered to sub-pixel accuracy (the L1 photometric optimum at s ~ 100 itself sits ~0.02 inside)
+    assert float(err.mean()) < 0.05
+    assert tr.validate() > 20.0                                     # held-out view, sRGB PSNR
+
+
+def test_resume_continues_bit_for_bit(tmp_path):
+    torch.set_num_threads(1)
+    vs = scene.views(4, 12)
+    bank = RayBank.from_views(vs)
+    cfg = _tiny_cfg(8)
+    full = Trainer(cfg, bank, [], scene.WHITE, tmp_path / "full", progress=False)
+    full.train()
+    part = Trainer(cfg, bank, [], scene.WHITE, tmp_path / "part", progress=False)
+    r = part.train(max_steps=3)                                    # "killed" after 3 steps
+    assert r.step == 3 and not r.finished
+    resumed = Trainer(cfg, bank, [], scene.WHITE, tmp_path / "part", progress=False)
+    resumed.load_checkpoint(tmp_path / "part" / "checkpoint.pt")
+    assert resumed.step == 3
+    r = resumed.train()
+    assert r.finished and r.step == 8
+    a, b = full.model.state_dict(), resumed.model.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    strip = [{k: v for k, v in h.items() if k != "wall_s"} for h in full.history]
+    assert strip == [{k: v for k, v in h.items() if k != "wall_s"} for h in resumed.history]
+
+
+def test_resume_refuses_a_checkpoint_of_another_configuration(tmp_path):
+    vs = scene.views(2, 8)
+    bank = RayBank.from_views(vs)
+    Trainer(_tiny_cfg(2), bank, [], scene.WHITE, tmp_path, progress=False).train()
+    other = Trainer(_tiny_cfg(2, seed=5), bank, [], scene.WHITE, tmp_path, progress=False)
+    with pytest.raises(LtraceError, match="another configuration"):
+        other.load_checkpoint(tmp_path / "checkpoint.pt")
+
+
+def test_early_stop_on_a_validation_plateau(tmp_path):
+    vs = scene.views(3, 8)
+    cfg = _tiny_cfg(40, val_every=2, patience=2, min_delta_db=100.0)   # no validation can gain 100 dB
+    tr = Trainer(cfg, RayBank.from_views(vs), vs[:1], scene.WHITE, tmp_path, progress=False)
+    r = tr.train()
+    assert r.early_stopped and r.step == 6                          # best at 2, stale at 4 and 6
+    assert (tmp_path / "curve.png").exists() and (tmp_path / "val" / "step_000006.png").exists()
+
+
+def test_config_round_trip():
+    cfg = preset("paper")
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.field.kind == "mlp" and cfg.iters == 150_000 and cfg.batch_rays == 1024 and cfg.lr == 5e-4
+    with pytest.raises(LtraceError, match="unknown preset"):
+        preset("turbo")
