@@ -1,0 +1,1 @@
+"""Ground-truth synthetic datasets rendered with Mitsuba 3 (``ltrace synth``, ``builtin:NAME``)."""
