@@ -10,14 +10,51 @@ to match ``Camera.scaled(1/N)``.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from ltcli.cameras import Camera
-from ltcli.io.images import read_image, read_linear, srgb_to_linear
+from ltcli.io.images import read_image, srgb_to_linear, write_png
 from ltcli.datasets.source import SourceView
 from ltcli.errors import LtraceError
+
+
+INTEGER_FORMATS = (".png", ".jpg", ".jpeg")
+
+
+@lru_cache(maxsize=1)
+def _decode_lut() -> np.ndarray:
+    """srgb_to_linear of every 16-bit code k/65535 (8-bit codes k/255 are codes 257 k)."""
+    return srgb_to_linear(np.arange(65536, dtype=np.float64) / 65535.0).astype(np.float32)
+
+
+@lru_cache(maxsize=1)
+def _encode_thresholds() -> np.ndarray:
+    """Linear values where round(255 * linear_to_srgb(x)) steps from k to k + 1, (255,)."""
+    return srgb_to_linear((np.arange(255, dtype=np.float64) + 0.5) / 255.0)
+
+
+def decode_srgb(encoded: np.ndarray) -> np.ndarray:
+    """8/16-bit sRGB-encoded values in [0,1] (exact multiples of 1/255 or 1/65535) -> linear,
+    float32, by table lookup of ``ltcli.io.images.srgb_to_linear`` (same values, ~20x faster)."""
+    return _decode_lut()[np.rint(np.clip(encoded, 0.0, 1.0) * 65535.0).astype(np.int32)]
+
+
+PREVIEW_MAX_SIDE = 1024
+
+
+def write_preview(path: Path, linear: np.ndarray, max_side: int = PREVIEW_MAX_SIDE) -> None:
+    """8-bit sRGB PNG preview of linear (H,W,3|4) (alpha kept linear): block-averaged by the
+    smallest integer factor that brings the long side to <= max_side (previews are for a glance;
+    the EXR beside it holds every pixel), then the same codes ``ltcli.io.images.write_png``
+    computes, found by bisection on the curve's step points."""
+    n = -(-max(linear.shape[:2]) // max_side)
+    img = block_mean(np.asarray(linear, np.float32), n).copy()
+    color = img[..., :3]
+    img[..., :3] = np.searchsorted(_encode_thresholds(), color, side="right") / 255.0
+    write_png(path, img, srgb_encode=False)
 
 
 def block_mean(img: np.ndarray, n: int) -> np.ndarray:
@@ -32,7 +69,10 @@ def block_mean(img: np.ndarray, n: int) -> np.ndarray:
 def _linear_rgba(path: Path, expect: tuple[int, int] | None) -> tuple[np.ndarray, np.ndarray | None]:
     """(rgb (H,W,3) linear straight colour, alpha (H,W) or None) of one file; size checked
     against expect = (width, height)."""
-    img = read_linear(path)
+    img = read_image(path)
+    if path.suffix.lower() in INTEGER_FORMATS:
+        img = img.copy()
+        img[..., : 3 if img.shape[2] >= 3 else 1] = decode_srgb(img[..., : 3 if img.shape[2] >= 3 else 1])
     h, w, c = img.shape
     if expect is not None and (w, h) != expect:
         raise LtraceError(f"{path}: image is {w}x{h}, expected {expect[0]}x{expect[1]} like the camera says")
@@ -71,7 +111,7 @@ def load_gt(view: SourceView, kind: str, camera: Camera, downscale: int = 1) -> 
         raise LtraceError(f"{path}: {kind} map is {img.shape[1]}x{img.shape[0]}, expected {camera.width}x{camera.height}")
     exr = path.suffix.lower() == ".exr"
     if kind == "albedo":
-        out = img[..., :3] if exr else srgb_to_linear(img[..., :3])
+        out = img[..., :3] if exr else decode_srgb(img[..., :3])
     elif kind == "normal":
         n = img[..., :3] if exr else img[..., :3] * 2.0 - 1.0
         out = block_mean(n, downscale)

@@ -27,6 +27,7 @@ from ltcli.cameras import Camera
 from ltcli.errors import LtraceError
 
 HULL_RES = 64
+HULL_MAX_VIEWS = 100      # evenly spaced views carve the hull (fewer views: a superset, still safe)
 MASK_THRESHOLD = 0.5
 
 
@@ -146,11 +147,13 @@ def _carve(cams: list[Camera], dists: list[np.ndarray], lo: np.ndarray, hi: np.n
 
 def visual_hull_sphere(cams: list[Camera], masks: list[np.ndarray], res: int = HULL_RES) -> tuple[np.ndarray, float]:
     """(center, radius) of the bounding sphere of the conservative visual hull of masks (H,W)
-    seen by cams (same order). Starts from the cube around the axes' meeting point whose half
-    size is the nearest camera distance."""
+    seen by cams (same order; at most HULL_MAX_VIEWS evenly spaced ones are used). Starts from
+    the cube around the axes' meeting point whose half size is the nearest camera distance."""
     if not cams or len(cams) != len(masks):
         raise LtraceError("visual hull needs one mask per camera")
-    dists = [scipy.ndimage.distance_transform_edt(m <= MASK_THRESHOLD) for m in masks]
+    pick = np.unique(np.linspace(0, len(cams) - 1, min(HULL_MAX_VIEWS, len(cams))).round().astype(int))
+    cams = [cams[i] for i in pick]
+    dists = [scipy.ndimage.distance_transform_edt(masks[i] <= MASK_THRESHOLD).astype(np.float32) for i in pick]
     c0 = axes_meeting_point(cams)
     R = min(float(np.linalg.norm(cam.center - c0)) for cam in cams)
     lo, hi = c0 - R, c0 + R
