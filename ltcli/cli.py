@@ -74,9 +74,65 @@ def resolve_target(target: Optional[str], workspace: Optional[Path]) -> "Workspa
 
 # ---------------------------------------------------------------------------- ingest
 @app.command("ingest")
-def ingest_cmd() -> None:
+def ingest_cmd(
+    path: str = typer.Argument(..., help="Dataset folder, or builtin:NAME for a built-in synthetic scene."),
+    workspace: Optional[Path] = WorkspaceOpt,
+    fmt: Optional[str] = typer.Option(None, "--format", help="Force a reader: blender, nerfactor, dtu, ngp (default: detect)."),
+    downscale: int = typer.Option(1, "--downscale", min=1, help="Average N x N pixel blocks (cameras scaled to match)."),
+    max_views: Optional[int] = typer.Option(None, "--max-views", min=1, help="Keep at most N views, evenly spaced over the splits."),
+    background: str = typer.Option("white", "--background", help="white or black: what images with alpha are composited on."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the train/val/test split for formats without splits."),
+    force: bool = ForceOpt,
+) -> None:
     """Read a dataset folder (Blender/NeRF-synthetic, NeRFactor, IDR/NeuS DTU, instant-ngp) into a dataset artifact."""
-    _not_built("ingest", "foundation issue")
+    from stages import ingest
+
+    from ltcli.workspace import Workspace, runs_root, set_current
+
+    name = path.split(":", 1)[1] if path.startswith("builtin:") else Path(path).resolve().name
+    ws = Workspace(workspace if workspace is not None else runs_root() / name)
+    art = ingest.run(ws, {"path": path, "format": fmt, "downscale": downscale, "max_views": max_views,
+                          "background": background, "seed": seed, "force": force})
+    set_current(ws)
+    m = art.metrics
+    typer.echo(f"{art.path}: {m['format']}, {m['views']} views (train {m['views_train']}, val {m['views_val']}, "
+               f"test {m['views_test']}), {m['width']}x{m['height']}, normalization {m['normalization']}")
+    for note in m.get("notes", []):
+        typer.echo(f"note: {note}")
+
+
+@bench_app.command("ingest")
+def bench_ingest_cmd(
+    data: Optional[Path] = typer.Option(None, "--data", help="Data root (default $LTRACE_DATA or ../shared/data)."),
+) -> None:
+    """Time `ingest` on lego-400 (every view present), the instant-ngp fox and DTU scan24 (target < 30 s each)."""
+    import os
+    import tempfile
+    import time
+
+    from rich.console import Console
+    from rich.table import Table
+    from stages import ingest
+
+    from ltcli.workspace import Workspace
+
+    root = data or Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+    table = Table(title="ltrace bench ingest (wall and process CPU seconds; target < 30 s wall)")
+    for col in ("dataset", "views", "size", "wall s", "cpu s", "views/s", "images s", "normalize s"):
+        table.add_column(col, justify="right")
+    for name in ("nerf_synthetic_lego_400", "instant_ngp_fox", "dtu_scan24_neus"):
+        src = root / "multiview" / name
+        if not src.is_dir():
+            table.add_row(name, "absent", "", "", "", "", "", "")
+            continue
+        with tempfile.TemporaryDirectory(prefix="ltrace-bench-") as tmp:
+            w0, c0 = time.perf_counter(), time.process_time()
+            art = ingest.run(Workspace(Path(tmp)), {"path": str(src), "force": True})
+            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        m, t = art.metrics, art.manifest["timings"]
+        table.add_row(name, str(m["views"]), f"{m['width']}x{m['height']}", f"{wall:.1f}", f"{cpu:.1f}",
+                      f"{m['views'] / wall:.1f}", f"{t.get('images', 0):.1f}", f"{t.get('normalize', 0):.1f}")
+    Console().print(table)
 
 
 # ---------------------------------------------------------------------------- fit-surface
