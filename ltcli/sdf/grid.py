@@ -34,13 +34,13 @@ def trilinear(values: torch.Tensor, bound: float, x: torch.Tensor) -> torch.Tens
     u = u.clamp(0.0, res - 1.0)
     i0 = u.detach().floor().clamp(max=res - 2).long()
     w = u - i0.to(u.dtype)
-    ix, iy, iz = i0[:, 0], i0[:, 1], i0[:, 2]
     wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
     flat = values.reshape(-1)
     r2 = res * res
+    base = (i0[:, 2] * res + i0[:, 1]) * res + i0[:, 0]
 
     def at(dz: int, dy: int, dx: int) -> torch.Tensor:
-        return flat[(iz + dz) * r2 + (iy + dy) * res + (ix + dx)]
+        return flat[base + (dz * r2 + dy * res + dx)]
 
     def lerp(a: torch.Tensor, b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return a + (b - a) * t

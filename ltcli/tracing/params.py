@@ -1,0 +1,129 @@
+"""L-Tracing parameters, per-ray start distances, the supplementary's iteration bound, status codes.
+
+A shadow ray for surface point x (unit normal n) and light direction w (unit, world frame,
+pointing from x toward the light) is traced *toward* x: it starts at p = x + T w and marches
+p = x + r w with r <- r - relax * f(p) / lipschitz. r is the remaining distance to x.
+
+Start distance T (``start``):
+- ``None`` (ltrace default): where the ray leaves the bounding sphere |p| = ``sphere_radius``
+  (the object lies inside the unit sphere, so the march starts outside every surface);
+- a number s: T = s, the paper's official code (s = 0.5: "about out of the bounding sphere").
+
+Termination (the decision), ``rule``:
+- ``"paper"``: the official code exactly: march N steps, visible iff r - f <= ``offset`` (the
+  march arrives within ``offset`` = 1e-3 of x) at some step; everything else is occluded
+  (no hit test: a march stuck on a surface simply never arrives).
+- ``"converge"`` (default): classify a march by where it converges:
+  * arrival (r - f <= offset): visible;
+  * a hit (f < ``eps``) at remaining distance r <= ``radius``, or one consistent with x's
+    tangent plane (the test below): the march converged onto the surface *at x itself* (x's
+    own surface, reached a little early because x is not exactly on the zero set, because of
+    grid error, or because the light grazes the surface) -> visible; any other hit -> occluded;
+  * after the budget of steps, a march still in flight is visible iff its last free-space
+    ball is consistent with converging onto x's own tangent plane,
+    f(p) >= (1 - ``delta``) * r * (n.w) + min(f(x), 0): the nearest surface to p is no closer
+    than the tangent plane at x (shifted by f(x) when x lies slightly inside the zero set), so
+    nothing nearer than x's own surface lies around the ray, and the march is
+    on the linear convergence toward x (rate 1 - sin(phi), sin(phi) = n.w) that the
+    supplementary proves; a march converging onto an occluder has f << r (n.w) instead.
+
+``adaptive`` q: each ray gets its own budget, the supplementary's bound
+N = ceil(log(q / eps0) / log(1 - sin(phi))) + 1 with eps0 = T and sin(phi) = n.w, capped at
+``adaptive_cap``; ``iters`` is then unused.
+
+``relax`` w > 1: over-relaxed steps w * f with the safe fallback of Keinert et al. 2014
+(if the new ball and the previous ball do not overlap, step back to a certified point and
+continue with w = 1); hit/arrival tests only at validated points.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ltcli.errors import LtraceError
+
+# per-ray status codes (uint8)
+BACKFACING = 0  # n.w <= 0: not traced, visibility 0
+ARRIVED = 1  # reached x within the offset: visible
+HIT_SELF = 2  # converged within ``radius`` of x (converge rule): visible
+HIT_OTHER = 3  # converged onto another surface: occluded
+TIMEOUT_VISIBLE = 4  # budget spent, certified consistent with x's plane (converge rule): visible
+TIMEOUT_OCCLUDED = 5  # budget spent, not certified: occluded
+STATUS_NAMES = ("backfacing", "arrived", "hit_self", "hit_other", "timeout_visible", "timeout_occluded")
+
+RULES = ("converge", "paper")
+
+
+@dataclass(frozen=True)
+class LTraceParams:
+    """Knobs of L-Tracing (see the module docstring). Distances in normalized world units."""
+
+    iters: int = 20
+    rule: str = "converge"
+    eps: float = 1e-4
+    offset: float = 1e-3
+    start: float | None = None
+    sphere_radius: float = 1.0
+    relax: float = 1.0
+    adaptive: float | None = None
+    adaptive_cap: int = 1024
+    lipschitz: float = 1.0
+    radius: float = 0.02
+    delta: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.rule not in RULES:
+            raise LtraceError(f"--rule must be one of {', '.join(RULES)}; got {self.rule!r}")
+        if not 1 <= self.iters <= 65535:
+            raise LtraceError(f"--iters must be in [1, 65535], got {self.iters}")
+        if not 1.0 <= self.relax < 2.0:
+            raise LtraceError(f"--relax must be in [1, 2), got {self.relax}")
+        if not self.lipschitz > 0 or not math.isfinite(self.lipschitz):
+            raise LtraceError(f"--lipschitz must be a positive number, got {self.lipschitz}")
+        if self.start is not None and not self.start > 0:
+            raise LtraceError(f"--start must be a positive distance, got {self.start}")
+        if self.adaptive is not None and not self.adaptive > 0:
+            raise LtraceError(f"--adaptive q must be positive, got {self.adaptive}")
+        for name in ("eps", "offset", "sphere_radius", "radius"):
+            if not getattr(self, name) > 0:
+                raise LtraceError(f"--{name} must be positive, got {getattr(self, name)}")
+        if not 0.0 <= self.delta < 1.0:
+            raise LtraceError(f"--delta must be in [0, 1), got {self.delta}")
+        if not 1 <= self.adaptive_cap <= 65535:
+            raise LtraceError(f"adaptive cap must be in [1, 65535], got {self.adaptive_cap}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def iteration_bound(q: float | np.ndarray, eps0: float | np.ndarray, sin_phi: float | np.ndarray) -> np.ndarray:
+    """The supplementary's bound N = ceil(log(q / eps0) / log(1 - sin(phi))) (eq. 6), >= 0.
+
+    After N steps toward a point on a plane (or convex surface) hit at angle phi from
+    distance eps0, the remaining distance is below q. sin(phi) >= 1 gives 1 step; sin(phi) <= 0
+    (no convergence) gives a huge number (clip it yourself).
+    """
+    q, eps0, s = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (q, eps0, sin_phi)))
+    out = np.ones(q.shape, dtype=np.float64)
+    ratio = np.log(np.maximum(q, 1e-300) / np.maximum(eps0, 1e-300))
+    mid = (s > 0) & (s < 1) & (ratio < 0)
+    with np.errstate(divide="ignore"):
+        out[mid] = np.ceil(ratio[mid] / np.log1p(-s[mid]))
+    out[(s <= 0) & (ratio < 0)] = np.inf
+    out[ratio >= 0] = 0
+    return out
+
+
+def start_distances(points: np.ndarray, dirs: np.ndarray, params: LTraceParams) -> np.ndarray:
+    """T for points (M,3) and unit directions (M,3), float64 (M,) (module docstring)."""
+    if params.start is not None:
+        return np.full(points.shape[0], float(params.start))
+    x = points.astype(np.float64)
+    w = dirs.astype(np.float64)
+    b = x[:, 0] * w[:, 0] + x[:, 1] * w[:, 1] + x[:, 2] * w[:, 2]
+    cc = x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1] + x[:, 2] * x[:, 2] - params.sphere_radius**2
+    disc = np.maximum(b * b - cc, 0.0)
+    return np.maximum(-b + np.sqrt(disc), 0.0)

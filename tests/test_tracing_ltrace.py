@@ -1,0 +1,204 @@
+"""L-Tracing: torch reference vs Numba kernel, both rules, the supplementary's rate and bound,
+and the numerical extremes of issue 4, each against an analytic truth."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ltcli.errors import LtraceError
+from ltcli.lights import LightGrid
+from ltcli.sdf.analytic import Box, Plane, Scaled, Shell, Sphere, Union, torus_box_scene
+from ltcli.tracing.ltrace import trace_visibility
+from ltcli.tracing.params import (ARRIVED, BACKFACING, HIT_OTHER, HIT_SELF, TIMEOUT_OCCLUDED, TIMEOUT_VISIBLE,
+                                  LTraceParams, iteration_bound)
+
+RNG = np.random.default_rng(1)
+
+
+def _surface_points(sdf, n):
+    x = torch.as_tensor(RNG.uniform(-1, 1, (4 * n, 3)))
+    for _ in range(8):
+        x = x - sdf(x)[:, None] * sdf.normal(x)
+    x = x[sdf(x).abs() < 1e-9][:n]
+    return x.numpy().astype(np.float32), sdf.normal(x).numpy().astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def torus_box():
+    sdf = torus_box_scene()
+    return sdf, sdf.to_grid(96, 1.0), *_surface_points(sdf, 120)
+
+
+@pytest.mark.parametrize("params", [
+    LTraceParams(), LTraceParams(rule="paper"), LTraceParams(relax=1.6, iters=40),
+    LTraceParams(adaptive=1e-3, adaptive_cap=300), LTraceParams(lipschitz=1.5), LTraceParams(start=0.5),
+])
+def test_numba_kernel_matches_torch_reference_on_decisions(torus_box, params):
+    _, grid, pts, nrm = torus_box
+    dirs = LightGrid(8, 16).directions
+    a = trace_visibility(grid, pts, nrm, dirs, params, backend="numba")
+    b = trace_visibility(grid, pts, nrm, dirs, params, backend="torch")
+    assert a.rays == b.rays > 5000
+    mism = int((a.vis != b.vis).sum())
+    assert mism <= max(2, a.rays // 10000), f"{mism} decision mismatches of {a.rays}"
+    assert (a.status == BACKFACING).sum() == (b.status == BACKFACING).sum()
+    assert np.mean(a.steps == b.steps) > 0.999
+
+
+def _plane_ray(phi_deg, t0=1.0):
+    """Point at the origin on the plane z=0, light at elevation phi; start at distance t0."""
+    ph = math.radians(phi_deg)
+    w = np.array([[math.cos(ph), 0.0, math.sin(ph)]], np.float32)
+    return np.zeros((1, 3), np.float32), np.array([[0, 0, 1.0]], np.float32), w
+
+
+@pytest.mark.parametrize("phi", [0.1, 0.5, 1.0, 5.0, 20.0, 45.0, 80.0, 90.0])
+def test_plane_steps_equal_the_supplementary_bound(phi):
+    """On a plane hit at angle phi the residual shrinks by exactly (1 - sin phi) per step, so the
+    steps to arrive within q equal N = ceil(log(q/eps0)/log(1 - sin phi)): the bound suffices."""
+    x, n, w = _plane_ray(phi)
+    s = float(w[0, 2])
+    for q in (1e-2, 1e-3, 1e-4):
+        p = LTraceParams(rule="paper", iters=65535, offset=q, start=1.0)
+        res = trace_visibility(Plane(), x, n, w, p, backend="torch")
+        bound = float(iteration_bound(q, 1.0, s))
+        assert res.status[0, 0] == ARRIVED
+        assert abs(int(res.steps[0, 0]) - max(bound, 1)) <= 1
+        assert int(res.steps[0, 0]) <= max(bound, 1) + 1  # the bound is enough
+        # adaptive: the per-ray budget from the bound always arrives, for the converge rule too
+        pa = LTraceParams(adaptive=q, offset=q, adaptive_cap=65535, start=1.0)
+        ra = trace_visibility(Plane(), x, n, w, pa, backend="torch")
+        assert ra.status[0, 0] in (ARRIVED, HIT_SELF)
+
+
+@pytest.mark.parametrize("phi", [0.1, 1.0, 5.0, 20.0])
+def test_linear_convergence_ratio_is_one_minus_sin_phi(phi):
+    """Estimate the per-step ratio from the steps needed for q1 and q2 = q1 * rho^m (q1 placed
+    mid-way between two integer step counts) and compare the rate with 1 - sin(phi) (1 %)."""
+    x, n, w = _plane_ray(phi)
+    rho = 1.0 - float(w[0, 2])
+    m = int(min(400, math.log(1e-25) / math.log(rho)))
+    k_mid = math.floor(math.log(1e-2) / math.log(rho)) + 0.5
+    q1 = rho**k_mid
+    q2 = q1 * rho**m
+    ks = []
+    for q in (q1, q2):
+        res = trace_visibility(Plane(), x, n, w, LTraceParams(rule="paper", iters=65535, offset=q, start=1.0),
+                               backend="torch")
+        ks.append(int(res.steps[0, 0]))
+    rho_hat = (q2 / q1) ** (1.0 / (ks[1] - ks[0]))
+    assert abs(math.log(rho_hat) / math.log(rho) - 1.0) < 0.01
+
+
+def test_converge_rule_certifies_grazing_timeouts_the_paper_rule_shadows():
+    x, n, w = _plane_ray(1.0)
+    paper = trace_visibility(Plane(), x, n, w, LTraceParams(rule="paper"), backend="torch")
+    conv = trace_visibility(Plane(), x, n, w, LTraceParams(), backend="torch")
+    assert paper.vis[0, 0] == 0 and paper.status[0, 0] == TIMEOUT_OCCLUDED
+    assert conv.vis[0, 0] == 1 and conv.status[0, 0] == TIMEOUT_VISIBLE
+    # a box hovering over the floor in the grazing light's path: both rules say occluded
+    scene = Union(Plane(), Box(center=(0.3, 0, 0.02), half=(0.05, 0.5, 0.01)))
+    for rule in ("paper", "converge"):
+        r = trace_visibility(scene, x, n, _plane_ray(4.0)[2], LTraceParams(rule=rule), backend="torch")
+        assert r.vis[0, 0] == 0
+
+
+def test_points_on_inside_outside_a_sphere():
+    """A lone convex sphere: every front-facing light is visible from points on, slightly
+    inside and slightly outside it; from points deep inside, every march hits the surface."""
+    sph = Sphere(radius=0.5)
+    d = RNG.normal(size=(200, 3))
+    nrm = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    dirs = LightGrid(8, 16).directions
+    front = (nrm.astype(np.float64) @ dirs.T) > 0
+    for depth in (0.0, -2e-4, 2e-4):
+        pts = (nrm * (0.5 + depth)).astype(np.float32)
+        r = trace_visibility(sph, pts, nrm, dirs, LTraceParams(), backend="torch")
+        assert (r.status[~front] == BACKFACING).all() and (r.vis[~front] == 0).all()
+        assert r.vis[front].all(), (depth, r.vis[front].mean())
+    # deeper than --radius: not a surface point; the march stops on the sphere, never arrives
+    pts = (nrm * 0.45).astype(np.float32)
+    r = trace_visibility(sph, pts, nrm, dirs, LTraceParams(rule="paper"), backend="torch")
+    assert not r.vis.any()
+
+
+def test_lights_exactly_at_the_horizon_are_not_traced():
+    x = np.zeros((1, 3), np.float32)
+    n = np.array([[0, 0, 1]], np.float32)
+    w = np.array([[1, 0, 0], [0, 1, 0], [0.0, 0.0, -1.0], [1, 0, 1e-6]], np.float32)
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    r = trace_visibility(Plane(), x, n, w, LTraceParams(), backend="torch")
+    assert r.status[0, :3].tolist() == [BACKFACING] * 3 and r.vis[0, :3].tolist() == [0, 0, 0]
+    assert r.status[0, 3] != BACKFACING  # 1e-6 above: traced, and certified visible
+    assert r.vis[0, 3] == 1
+
+
+def test_rays_tangent_to_a_sphere():
+    """Floor point, occluding sphere of radius 0.2 at height 0.5 above x + 0.5 e_x: rays passing
+    1e-3 above the tangent are visible, rays 1e-3 inside it are occluded."""
+    c = np.array([0.5, 0.0, 0.5])
+    scene = Union(Plane(), Sphere(c, 0.2))
+    x = np.zeros((2, 3), np.float32)
+    n = np.tile(np.array([[0, 0, 1]], np.float32), (2, 1))
+    dist = np.linalg.norm(c)
+    ang = math.asin(0.2 / dist)
+    base = math.atan2(c[2], c[0])
+    ws = []
+    for extra in (+1e-3, -1e-3):  # angular offset so the ray clears / enters the sphere by ~1e-3
+        a = base + ang + extra / dist
+        ws.append([math.cos(a), 0.0, math.sin(a)])
+    w = np.array(ws, np.float32)
+    for rule in ("paper", "converge"):
+        r = trace_visibility(scene, x[:1], n[:1], w, LTraceParams(rule=rule, iters=400), backend="torch")
+        assert r.vis[0].tolist() == [1, 0], rule
+
+
+def test_thin_shell_thinner_than_eps_still_occludes():
+    shell = Shell(Sphere((0, 0, 0.4), 0.2), 5e-5)  # thickness 5e-5 < eps = 1e-4
+    scene = Union(Plane(), shell)
+    x = np.zeros((1, 3), np.float32)
+    n = np.array([[0, 0, 1]], np.float32)
+    w = np.array([[0, 0, 1], [0.3, 0, 1], [1, 0, 0.2]], np.float32)
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    for be_sdf, be in ((scene, "torch"),):
+        r = trace_visibility(be_sdf, x, n, w, LTraceParams(iters=200), backend=be)
+        assert r.vis[0].tolist() == [0, 0, 1]
+        assert r.status[0, 0] == HIT_OTHER
+
+
+def test_overshooting_sdf_tunnels_without_lipschitz_and_not_with_it():
+    """f = 1.5 * true distance; a 0.02-thick slab over the point: the first unscaled step jumps
+    over the slab (false visible); --lipschitz 1.5 restores a safe march (occluded)."""
+    slab = Box(center=(0, 0, 0.31), half=(0.5, 0.5, 0.01))
+    scene = Scaled(Union(Plane(), slab), 1.5)
+    x = np.zeros((1, 3), np.float32)
+    n = np.array([[0, 0, 1]], np.float32)
+    w = np.array([[0, 0, 1]], np.float32)
+    naive = trace_visibility(scene, x, n, w, LTraceParams(), backend="torch")
+    safe = trace_visibility(scene, x, n, w, LTraceParams(lipschitz=1.5), backend="torch")
+    assert naive.vis[0, 0] == 1
+    assert safe.vis[0, 0] == 0 and safe.status[0, 0] == HIT_OTHER
+
+
+def test_relaxed_marching_is_safe(torus_box):
+    """Over-relaxation with Keinert's fallback changes no decision once converged (it does not
+    shorten marches that end on a surface point; the benchmark reports its step counts)."""
+    _, grid, pts, nrm = torus_box
+    dirs = LightGrid(8, 16).directions
+    plain = trace_visibility(grid, pts, nrm, dirs, LTraceParams(iters=200), backend="numba")
+    relax = trace_visibility(grid, pts, nrm, dirs, LTraceParams(iters=200, relax=1.6), backend="numba")
+    traced = plain.status != BACKFACING
+    assert np.mean(plain.vis[traced] == relax.vis[traced]) > 0.999
+
+
+def test_bad_input_raises_one_line_errors():
+    with pytest.raises(LtraceError):
+        LTraceParams(rule="strict")
+    with pytest.raises(LtraceError):
+        LTraceParams(relax=2.5)
+    with pytest.raises(LtraceError):
+        trace_visibility(Plane(), np.full((1, 3), np.nan), np.ones((1, 3)), np.ones((1, 3)), LTraceParams())
+    with pytest.raises(LtraceError):
+        trace_visibility(Plane(), np.zeros((1, 3)), np.ones((1, 3)), np.ones((1, 3)), LTraceParams(), backend="numba")
