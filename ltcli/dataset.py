@@ -130,8 +130,14 @@ class Dataset:
 
     @property
     def gt_light_path(self) -> Path | None:
-        """Ground-truth light (lat-long EXR, linear, ``ltcli.lights`` convention) or None."""
+        """Ground-truth light on the light grid (lat-long EXR, e.g. 16x32, linear,
+        ``ltcli.lights`` convention) or None."""
         return self._gt_file("gt/light.exr")
+
+    @property
+    def gt_probe_path(self) -> Path | None:
+        """Ground-truth training probe at full resolution (lat-long EXR, linear) or None."""
+        return self._gt_file("gt/probe.exr")
 
     @property
     def gt_material_path(self) -> Path | None:

@@ -5,7 +5,8 @@ on the background when the source has alpha; float32 for EXR sources, half for 8
 half's relative error 2^-11 is under 1/18 of the smallest relative 8-bit sRGB step, so nothing
 the source holds is lost) with PNG previews (long side <= 1024 px), ``views.json``,
 ``normalization.json``, ground truth under ``gt/`` (per-view albedo / normal / depth / relit
-EXRs; ``gt/mesh.ply`` moved into the normalized frame; ``gt/light.exr``; ``gt/material.json``),
+EXRs; ``gt/mesh.ply`` moved into the normalized frame; ``gt/light.exr`` the light on the light
+grid; ``gt/probe.exr`` the full-resolution probe; ``gt/material.json``),
 and ``contact_sheet.png`` (views with their masks).
 
 Params (``schemas/dataset.v1.json``): path, format, downscale, max_views, background, seed.
@@ -225,9 +226,10 @@ def _write_payload(out: Path, scene: SourceScene, p: dict, metrics: dict, timer)
         mesh.vertices = norm.points(mesh.vertices)
         (out / "gt").mkdir(exist_ok=True)
         meshes.save_mesh(out / "gt" / "mesh.ply", mesh)
-    if scene.gt_light is not None:
-        (out / "gt").mkdir(exist_ok=True)
-        exr.write_rgb_exr(out / "gt" / "light.exr", exr.read_rgb_exr(scene.gt_light)[..., :3])
+    for src, name in ((scene.gt_light, "light.exr"), (scene.gt_probe, "probe.exr")):
+        if src is not None:
+            (out / "gt").mkdir(exist_ok=True)
+            exr.write_rgb_exr(out / "gt" / name, exr.read_rgb_exr(src)[..., :3])
     if scene.gt_material is not None:
         (out / "gt").mkdir(exist_ok=True)
         shutil.copyfile(scene.gt_material, out / "gt" / "material.json")
@@ -244,6 +246,7 @@ def _write_payload(out: Path, scene: SourceScene, p: dict, metrics: dict, timer)
         "normalization": norm.method, "scale": norm.scale,
         "foreground_fraction": float(np.mean([m.mean() / 255.0 for m in masks])),
         "has_gt_mesh": scene.gt_mesh is not None, "has_gt_light": scene.gt_light is not None,
+        "has_gt_probe": scene.gt_probe is not None,
         "has_gt_material": scene.gt_material is not None,
         "gt_kinds": sorted({k for v in views for k in v.gt}),
         "relit_probes": sorted({k for v in views for k in v.relit}),

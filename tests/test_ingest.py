@@ -92,6 +92,7 @@ def test_nerfactor_ingest_moves_ground_truth_into_the_normalized_frame(tmp_path)
     assert s == pytest.approx(1.0 / SPHERE_R, rel=1e-3)
     light = exr.read_rgb_exr(ds.gt_light_path)
     assert light.shape == (16, 32, 3) and light[3, 7].tolist() == [5.0, 4.0, 3.0]
+    assert exr.read_rgb_exr(ds.gt_probe_path).shape == (64, 128, 3)
     assert json.loads(ds.gt_material_path.read_text()) == {"roughness": 0.3}
     for v in ds.views:
         meta = json.loads((tmp_path / "n" / v.name / "metadata.json").read_text())

@@ -117,6 +117,7 @@ def make_nerfactor(root: Path, n: dict = {"train": 5, "val": 2, "test": 2}) -> P
     light = np.zeros((16, 32, 3), np.float32)
     light[3, 7] = [5.0, 4.0, 3.0]
     exr.write_rgb_exr(root / "gt" / "light_16x32.exr", light, preview=False)
+    exr.write_rgb_exr(root / "gt" / "light.exr", np.ones((64, 128, 3), np.float32), preview=False)
     (root / "gt" / "material.json").write_text(json.dumps({"roughness": 0.3}))
     return root
 

@@ -6,7 +6,8 @@ a comma-separated string or a list, or a 4x4 list), ``cam_angle_x`` (horizontal 
 present with an alpha channel); optional ground truth: ``albedo.exr|png`` (PNG sRGB-encoded), ``normal.exr|png``
 (world-space unit normals; PNG stores (n + 1) / 2, not sRGB), ``depth.exr`` (z-depth along the
 camera axis in the folder's world units), and relit images ``rgba_<probe>.exr|png``.
-Dataset level (optional): ``gt/mesh.ply``, ``gt/light_<H>x<W>.exr``, ``gt/material.json``.
+Dataset level (optional): ``gt/mesh.ply``, ``gt/light_<H>x<W>.exr`` (the light on the light
+grid), ``gt/light.exr`` (the full-resolution training probe), ``gt/material.json``.
 Splits: from the folder prefixes. Normalization: bounding sphere of ``gt/mesh.ply`` when present,
 else a visual hull of the alpha masks.
 """
@@ -83,6 +84,8 @@ def read(root: Path, seed: int = 0) -> SourceScene:
     gtd = root / "gt"
     mesh = gtd / "mesh.ply" if (gtd / "mesh.ply").is_file() else None
     lights = sorted(gtd.glob("light_*x*.exr")) if gtd.is_dir() else []
+    probe = gtd / "light.exr" if (gtd / "light.exr").is_file() else None
     material = gtd / "material.json" if (gtd / "material.json").is_file() else None
     return SourceScene("nerfactor", root, views, "gt_mesh" if mesh else "visual_hull",
-                       gt_mesh=mesh, gt_light=lights[0] if lights else None, gt_material=material)
+                       gt_mesh=mesh, gt_light=lights[0] if lights else None, gt_probe=probe,
+                       gt_material=material)

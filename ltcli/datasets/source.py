@@ -51,7 +51,8 @@ class SourceScene:
     normalization: str
     given_normalization: tuple[float, np.ndarray] | None = None
     gt_mesh: Path | None = None
-    gt_light: Path | None = None
+    gt_light: Path | None = None      # light on the light grid (e.g. 16x32), lat-long EXR
+    gt_probe: Path | None = None      # full-resolution training probe, lat-long EXR
     gt_material: Path | None = None
     notes: list[str] = field(default_factory=list)
     split_source: str = "format"      # "format": splits as the folder defines them; "seeded": made here
