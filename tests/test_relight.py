@@ -9,7 +9,7 @@ import torch
 
 from ltcli.errors import LtraceError
 from ltcli.io import exr
-from ltcli.lights import LightGrid, direction_to_uv, texel_directions
+from ltcli.lights import LightGrid, texel_directions
 from ltcli.relight import exposure
 from ltcli.relight.probe import olat_light, parse_texels, prepare_light, prepare_probe, resolve_probe
 from ltcli.relight.render import relight_points
@@ -48,7 +48,7 @@ def test_lambertian_sphere_under_constant_probe_renders_albedo_times_radiance(tm
     probe = prepare_probe(path, grid)
     np.testing.assert_allclose(probe.light, np.broadcast_to(L, (grid.n, 3)), rtol=1e-6)
     normals = _sphere_normals(3000)
-    out = _render(normals, rho, probe.light, grid, vis=torch.ones(3000, grid.n, dtype=torch.uint8) * 255)
+    out = _render(normals, rho, probe.light, grid, vis=torch.ones(3000, grid.n))
     np.testing.assert_allclose(out / (rho * L), 1.0, atol=tol)
 
 

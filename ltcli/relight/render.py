@@ -32,7 +32,9 @@ def relight_points(normals: torch.Tensor, view_dirs: torch.Tensor, albedo: torch
                    specular: SpecularFn | None = None, chunk: int = 8192) -> list[torch.Tensor]:
     """Radiance (N, 3) of N points under each light in ``lights`` ((L, 3) each, L = grid.n).
 
-    ``vis``: (N, L) visibility in [0, 1] (any dtype; uint8 is read as 0..255), None = all visible.
+    ``vis``: (N, L) float visibility in [0, 1] (None = all visible). Integer tensors are refused:
+    ``SurfaceSamples.vis`` stores 0..255 but L-Tracing's ``VisibilityResult.vis`` 0/1, so the
+    caller converts (``SurfaceSamples.visibility()`` / ``.float()``).
     ``specular``: None for a Lambertian surface (see ``SpecularFn``).
     """
     n_pts = normals.shape[0]
@@ -45,14 +47,13 @@ def relight_points(normals: torch.Tensor, view_dirs: torch.Tensor, albedo: torch
             raise ValueError(f"light of shape {tuple(light.shape)} does not match the {grid.h}x{grid.w} grid")
     if vis is not None and vis.shape != (n_pts, grid.n):
         raise ValueError(f"visibility {tuple(vis.shape)} does not match ({n_pts}, {grid.n})")
+    if vis is not None and not vis.is_floating_point():
+        raise ValueError(f"visibility must be a float tensor in [0, 1], got {vis.dtype}")
     dirs, _ = grid_tensors(grid, normals.device, normals.dtype)
     outs = [torch.zeros(n_pts, 3, dtype=normals.dtype, device=normals.device) for _ in stacked]
     for s in range(0, n_pts, chunk):
         sl = slice(s, min(s + chunk, n_pts))
-        v = None
-        if vis is not None:
-            v = vis[sl].to(normals.device)
-            v = v.to(normals.dtype) / 255.0 if v.dtype == torch.uint8 else v.to(normals.dtype)
+        v = None if vis is None else vis[sl].to(normals.device, normals.dtype)
         pairs = contributing_pairs(normals[sl], v, grid)
         brdf = albedo[sl][pairs.point] / math.pi
         if specular is not None and pairs.point.numel():

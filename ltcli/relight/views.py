@@ -1,0 +1,171 @@
+"""One view's relight pipeline: camera-ray hits on the surface, visibility from the hits to the
+light texels, the material at the hits, shading under every light, images.
+
+Frames: normalized world frame (+Z up); cameras OpenCV (``ltcli.cameras``). Images are linear
+RGB (H, W, 3) float32; pixels whose camera ray misses the surface show ``background``. The work
+runs in chunks of hit points so memory stays O(chunk x light texels) whatever the image size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ltcli.cameras import Camera
+from ltcli.lights import LightGrid
+from ltcli.neus.hitpoints import sphere_trace
+from ltcli.rays import camera_rays
+from ltcli.relight.render import SpecularFn, relight_points
+from ltcli.sdf.base import SDF
+from ltcli.tracing.ltrace import trace_visibility
+from ltcli.tracing.params import LTraceParams
+
+#: points (P, 3) -> (albedo (P, 3) linear in [0, 1], f_spec at pairs or None for a matte surface)
+Material = Callable[[torch.Tensor], tuple[torch.Tensor, SpecularFn | None]]
+#: points (P, 3), unit normals (P, 3), unit light directions (L, 3) -> V (P, L) float32 in [0, 1]
+VisibilityFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass
+class ViewHits:
+    """Camera-ray hits of one view: ``pixel`` (P,) row-major pixel index into height x width;
+    ``points`` (P, 3), unit ``normals`` (P, 3), unit ``view_dirs`` (P, 3) from the point toward
+    the camera; all float32, normalized world frame."""
+
+    height: int
+    width: int
+    pixel: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    view_dirs: np.ndarray
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(H, W) bool: pixels whose ray hit the surface."""
+        m = np.zeros(self.height * self.width, bool)
+        m[self.pixel] = True
+        return m.reshape(self.height, self.width)
+
+
+class _TracedSDF:
+    """The one method ``ltcli.neus.hitpoints.sphere_trace`` calls on a field (``sdf``), for any SDF."""
+
+    def __init__(self, sdf: SDF) -> None:
+        self._sdf = sdf
+
+    def sdf(self, x: torch.Tensor) -> torch.Tensor:
+        return self._sdf(x)
+
+
+def view_hits(sdf: SDF, cam: Camera, *, radius: float = 1.0, max_steps: int = 256, eps: float = 1e-4,
+              chunk: int = 1 << 16) -> ViewHits:
+    """Sphere-trace every pixel centre of ``cam`` into ``sdf`` (steps scaled by 0.9 / lipschitz so a
+    field steeper than a distance never overshoots) and return the hits with their SDF normals."""
+    o, d = camera_rays(cam)
+    pix, pts, nrm, vdir = [], [], [], []
+    tracer = _TracedSDF(sdf)
+    for s in range(0, o.shape[0], chunk):
+        ot, dt = torch.from_numpy(o[s:s + chunk].copy()), torch.from_numpy(d[s:s + chunk].copy())
+        hit, t = sphere_trace(tracer, ot, dt, radius=radius, max_steps=max_steps, eps=eps,  # type: ignore[arg-type]
+                              step_scale=0.9 / max(float(sdf.lipschitz), 1.0))
+        idx = hit.nonzero().squeeze(-1)
+        if idx.numel() == 0:
+            continue
+        p = ot[idx] + dt[idx] * t[idx, None]
+        pix.append(idx.numpy() + s)
+        pts.append(p.numpy())
+        nrm.append(sdf.normal(p).numpy())
+        vdir.append(-dt[idx].numpy())
+    if not pix:
+        empty = np.zeros((0, 3), np.float32)
+        return ViewHits(cam.height, cam.width, np.zeros(0, np.int64), empty, empty, empty)
+    return ViewHits(cam.height, cam.width, np.concatenate(pix).astype(np.int64),
+                    np.concatenate(pts).astype(np.float32), np.concatenate(nrm).astype(np.float32),
+                    np.concatenate(vdir).astype(np.float32))
+
+
+def ltrace_visibility(sdf: SDF, params: LTraceParams, backend: str = "auto") -> VisibilityFn:
+    """L-Tracing (``ltcli.tracing.ltrace.trace_visibility``) as a VisibilityFn (binary V)."""
+
+    def fn(points: np.ndarray, normals: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        return trace_visibility(sdf, points, normals, dirs, params, backend=backend).vis.astype(np.float32)
+
+    return fn
+
+
+@dataclass
+class ViewRender:
+    """``images[j]``: linear (H, W, 3) under light j; ``albedo`` (H, W, 3) (background where no hit);
+    ``mask`` (H, W) bool hits; ``mean_visibility`` (H, W) mean V over front-lit texels (0 off the surface)."""
+
+    images: list[np.ndarray]
+    albedo: np.ndarray
+    mask: np.ndarray
+    mean_visibility: np.ndarray
+
+
+@torch.no_grad()
+def render_view(hits: ViewHits, material: Material, lights: Sequence[np.ndarray], grid: LightGrid,
+                visibility: VisibilityFn | None, background: np.ndarray, chunk: int = 16384,
+                progress: Callable[[int], None] | None = None) -> ViewRender:
+    """Shade the hits of one view under every light ((L, 3) each on ``grid``); ``visibility`` None
+    means every light is visible (a convex object). ``progress(n)`` after each chunk of n hits."""
+    n_px = hits.height * hits.width
+    bg = np.asarray(background, np.float32).reshape(1, 3)
+    outs = [np.repeat(bg, n_px, axis=0) for _ in lights]
+    albedo_img = np.repeat(bg, n_px, axis=0)
+    mean_vis = np.zeros(n_px, np.float32)
+    lights_t = [torch.from_numpy(np.array(light, np.float32)) for light in lights]
+    dirs = grid.directions.astype(np.float32)
+    for s in range(0, hits.pixel.shape[0], chunk):
+        sl = slice(s, min(s + chunk, hits.pixel.shape[0]))
+        p, n, wo = (torch.from_numpy(a[sl]) for a in (hits.points, hits.normals, hits.view_dirs))
+        vis = None
+        front = (hits.normals[sl] @ dirs.T) > 0
+        if visibility is not None:
+            v = visibility(hits.points[sl], hits.normals[sl], dirs)
+            vis = torch.from_numpy(np.ascontiguousarray(v, np.float32))
+            mean_vis[hits.pixel[sl]] = (v * front).sum(1) / np.maximum(front.sum(1), 1)
+        else:
+            mean_vis[hits.pixel[sl]] = 1.0
+        albedo, spec = material(p)
+        for out, img in zip(outs, relight_points(n, wo, albedo, lights_t, grid, vis=vis, specular=spec, chunk=chunk)):
+            out[hits.pixel[sl]] = img.numpy()
+        albedo_img[hits.pixel[sl]] = albedo.numpy()
+        if progress is not None:
+            progress(sl.stop - sl.start)
+    shape = (hits.height, hits.width, 3)
+    return ViewRender([o.reshape(shape) for o in outs], albedo_img.reshape(shape), hits.mask,
+                      mean_vis.reshape(hits.height, hits.width))
+
+
+def constant_material(albedo: Sequence[float]) -> Material:
+    """A matte material of one RGB albedo everywhere (closed-form tests, OLAT checks)."""
+    a = torch.as_tensor(np.asarray(albedo, np.float32))
+
+    def fn(points: torch.Tensor) -> tuple[torch.Tensor, SpecularFn | None]:
+        return a.expand(points.shape[0], 3).to(points.dtype), None
+
+    return fn
+
+
+def factorizer_material(model: torch.nn.Module) -> Material:
+    """The factors of a trained ``ltcli.factorize.train.Factorizer``: its albedo net and specular
+    model (``spec.params`` at the points, ``spec.brdf`` at the pairs; None for Lambert)."""
+
+    def fn(points: torch.Tensor) -> tuple[torch.Tensor, SpecularFn | None]:
+        x = points.float()
+        albedo = model.albedo(x)
+        if model.spec.n_params == 0:
+            return albedo, None
+        params = model.spec.params(x)
+
+        def spec(idx: torch.Tensor, n: torch.Tensor, wi: torch.Tensor, wo: torch.Tensor) -> torch.Tensor:
+            return model.spec.brdf(params[idx], n, wi, wo)
+
+        return albedo, spec
+
+    return fn
