@@ -227,9 +227,55 @@ def _fmt(v: object) -> str:
 
 # ---------------------------------------------------------------------------- synth
 @app.command("synth")
-def synth_cmd() -> None:
+def synth_cmd(
+    out: Path = typer.Argument(..., help="Folder to write (NeRFactor layout: train_XXX/, val_XXX/, test_XXX/, gt/)."),
+    scene: Optional[str] = typer.Option(None, "--scene", help="Built-in scene: blocks, thin or glossy (default blocks)."),
+    mesh: Optional[Path] = typer.Option(None, "--mesh", help="Render this OBJ/PLY/GLB instead, normalized into the unit sphere."),
+    mesh_up: str = typer.Option("y", "--mesh-up", help="Up axis of --mesh: y or z (rotated to +Z)."),
+    probe: Optional[Path] = typer.Option(None, "--probe", help="Training light probe (lat-long EXR/HDR); default: procedural sky."),
+    views: int = typer.Option(100, "--views", help="Train views (upper hemisphere)."),
+    eval_views: int = typer.Option(8, "--eval-views", help="Val views and test views, each (circular paths)."),
+    res: int = typer.Option(128, "--res", help="Image width = height, pixels."),
+    spp: int = typer.Option(64, "--spp", help="Samples per pixel (AOVs use min(spp, 16))."),
+    test_probes: Optional[Path] = typer.Option(None, "--test-probes", help="Folder of probes to relight val/test views with."),
+    olat: int = typer.Option(4, "--olat", help="OLAT renders (single 16x32 texels) per val/test view, 0-8."),
+    direct_only: bool = typer.Option(False, "--direct-only", help="Direct light only (max_depth 2) instead of 4 bounces."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the camera placement and the samplers."),
+    force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
+) -> None:
     """Render a NeRFactor-style synthetic dataset with Mitsuba 3 (built-in scenes or a user mesh)."""
-    _not_built("synth", "synthetic-scene issue")
+    import json
+
+    from ltcli.synth import SynthOptions, synthesize
+
+    options = SynthOptions(scene=None if mesh is not None and scene is None else (scene or "blocks"),
+                           mesh=None if mesh is None else str(mesh), mesh_up=mesh_up,
+                           probe=None if probe is None else str(probe), views=views, eval_views=eval_views,
+                           res=res, spp=spp, test_probes=None if test_probes is None else str(test_probes),
+                           olat=olat, direct_only=direct_only, seed=seed)
+    folder = synthesize(out, options, force=force)
+    info = json.loads((folder / "synth.json").read_text())
+    typer.echo(f"{folder}: {info['scene']}, {views} train + {eval_views} val + {eval_views} test views, "
+               f"{res}x{res}, {spp} spp, max_depth {info['max_depth']}, {info['variant']}, "
+               f"{info['timings_s']['total']:.1f} s")
+    if not info["watertight"]:
+        typer.echo("note: the mesh is not closed (watertight); its SDF is defined only through winding numbers")
+
+
+@bench_app.command("synth")
+def bench_synth_cmd(
+    views: int = typer.Option(100, "--views", help="Train views."),
+    eval_views: int = typer.Option(8, "--eval-views", help="Val and test views, each."),
+    res: int = typer.Option(128, "--res", help="Image size, pixels."),
+    spp: int = typer.Option(64, "--spp", help="Samples per pixel."),
+    scene: str = typer.Option("blocks", "--scene", help="Built-in scene."),
+    test_probes: Optional[Path] = typer.Option(None, "--test-probes",
+                                               help="Probe folder (default $LTRACE_DATA/probes/blender_studiolights)."),
+) -> None:
+    """Time `synth` (100 train + 8 val + 8 test views, 128 px, 8 test probes) per Mitsuba variant (target <= 5 min)."""
+    from ltcli.synth.bench import bench_synth
+
+    bench_synth(scene=scene, views=views, eval_views=eval_views, res=res, spp=spp, test_probes=test_probes)
 
 
 # ---------------------------------------------------------------------------- pretrain-brdf

@@ -4,7 +4,9 @@ Conventions of every returned image: float32, (res, res, C), row 0 at the top, l
 (Rec.709), values premultiplied by pixel coverage (Mitsuba's film; box reconstruction filter, so
 a pixel's value is the mean over its own square). The AOVs come from their own pass at
 ``min(spp, AOV_SPP)`` samples (Mitsuba's AOV film is slow on the scalar variant) with their own
-coverage ``aov_alpha``. Emitters are hidden from camera rays
+coverage ``aov_alpha``. Samples come from Mitsuba's low-discrepancy sampler (``ldsampler``: spp
+must be a power of 4), whose stratified pixel positions make the coverage (alpha) converge much
+faster than independent samples. Emitters are hidden from camera rays
 (``hide_emitters``): the background is 0 and alpha is the object's coverage. Probes are
 lat-long in the ``ltcli.lights`` convention and reach Mitsuba's ``envmap`` through
 ``MITSUBA_ENVMAP_TO_WORLD``.
@@ -110,7 +112,7 @@ class Renderer:
             "to_world": mi.ScalarTransform4f(view.mitsuba_to_world().tolist()),
             "film": {"type": "hdrfilm", "width": view.res, "height": view.res, "pixel_format": "rgba",
                      "rfilter": {"type": "box"}},
-            "sampler": {"type": "independent", "sample_count": spp},
+            "sampler": {"type": "ldsampler", "sample_count": spp},
         })
 
     def render(self, view: View, probe: np.ndarray, *, aovs: bool = False, seed: int = 0) -> Frame:
