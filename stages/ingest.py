@@ -29,7 +29,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from ltcli.cameras import Camera
 from ltcli.datasets import read_source
 from ltcli.datasets.load import INTEGER_FORMATS, block_mean, load_gt, load_relit, load_view, write_preview
-from ltcli.datasets.normalize import Normalization, camera_axes_sphere, mesh_sphere, visual_hull_sphere
+from ltcli.datasets.normalize import Normalization, axes_meeting_point, mesh_sphere, visual_hull_sphere
 from ltcli.datasets.source import SPLITS, SourceScene, SourceView
 from ltcli.errors import LtraceError
 from ltcli.io import exr, images, meshes
@@ -148,7 +148,7 @@ def _normalization(scene: SourceScene, cams: list[Camera], masks: list[np.ndarra
         scale, center = scene.given_normalization  # type: ignore[misc]
         return Normalization(scale, center, "given")
     if scene.normalization == "camera_axes":
-        return Normalization.from_sphere(*camera_axes_sphere(cams), "camera_axes")
+        return Normalization.from_sphere(axes_meeting_point(cams), scene.bound_radius, "camera_axes")  # type: ignore[arg-type]
     return Normalization.from_sphere(*visual_hull_sphere(cams, masks), "visual_hull")
 
 

@@ -12,7 +12,7 @@ import pytest
 from ltcli.cameras import decompose_projection
 from ltcli.datasets import read_source
 from ltcli.io.images import read_image
-from ltcli.datasets.normalize import Normalization, camera_axes_sphere, visual_hull_sphere
+from ltcli.datasets.normalize import Normalization, axes_meeting_point, visual_hull_sphere
 from ltcli.rays import camera_rays
 
 DATA = Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
@@ -94,18 +94,12 @@ def test_fox_undistortion_round_trip_and_camera_sphere():
     px = np.stack([u.ravel(), v.ravel()], 1).astype(np.float64)
     back = cam.normalized_to_pixels(cam.pixels_to_normalized(px))
     assert np.abs(back - px).max() < 1e-4
-    center, radius = camera_axes_sphere([v.camera for v in src.views])
-    norm = Normalization.from_sphere(center, radius, "camera_axes")
+    center = axes_meeting_point([v.camera for v in src.views])
+    assert np.linalg.norm(center) < 0.1           # colmap2nerf moved the axes' meeting point to the origin
+    assert src.bound_radius == pytest.approx(0.5 * np.sqrt(3) / 0.33)
+    norm = Normalization.from_sphere(center, src.bound_radius, "camera_axes")
     for view in src.views:
         c = norm.camera(view.camera)
-        assert np.linalg.norm(c.center) > 1.0
-        # the unit sphere is seen whole: its silhouette points project inside the image
-        d = c.c2w[:3, 2]
-        e1 = np.cross(d, [0.3, 0.5, 0.8])
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(d, e1)
-        ang = np.linspace(0, 2 * np.pi, 32, endpoint=False)
-        ring = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
-        uv, z = c.project(ring)
-        assert np.all(z > 0)
-        assert np.all((uv >= 0) & (uv <= [c.width, c.height]))
+        assert np.linalg.norm(c.center) > 1.0        # every camera outside the unit sphere
+        uv, z = c.project(np.zeros((1, 3)))          # and looking at its centre
+        assert z[0] > 0 and 0 <= uv[0, 0] <= c.width and 0 <= uv[0, 1] <= c.height

@@ -6,13 +6,19 @@ p2; per-frame keys override the file's). Distortion is kept in the camera and un
 pixel is interpolated and the stored pixels are exactly the photographs.
 Frames whose image file is missing are skipped and the notes say which; an optional per-frame
 ``mask_path`` gives the mask. Splits: none in the format; a seeded split.
-Normalization: from the camera arrangement only (no masks, no mesh): the point nearest to all
-optical axes in the least-squares sense, and the largest sphere around it that every camera sees
-whole (``normalize.camera_axes_sphere``).
+Normalization: from the camera arrangement and the format's scene box (no masks, no mesh).
+Centre: the point nearest to all optical axes (least squares; colmap2nerf moves it to the
+origin). Radius: instant-ngp's loader maps transforms units p to p * scale + offset (defaults
+0.33 and 0.5) and reconstructs the unit cube [0,1]^3 as the object (aabb_scale 1), so the
+object's bound is that cube's sphere, radius (sqrt(3) / 2) / scale (2.62 units by default). On
+the fox this sphere's silhouette contains the fox in every view; the largest sphere each camera
+sees whole (median over cameras, radius 1.40) cuts its head off in most views, because a
+hand-held capture has close-ups.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from ltcli.cameras import from_ngp_frame
@@ -21,6 +27,7 @@ from ltcli.datasets.source import SourceScene, SourceView
 from ltcli.errors import LtraceError
 
 TRANSFORMS = "transforms.json"
+NGP_DEFAULT_SCALE = 0.33      # instant-ngp's nerf loader default ("scale" in transforms.json)
 
 
 def detect(root: Path) -> bool:
@@ -60,4 +67,8 @@ def read(root: Path, seed: int = 0) -> SourceScene:
         v.split = split
     notes = [f"{len(missing)} of {len(frames)} listed images are missing and were skipped "
              f"(first: {missing[0]})"] if missing else []
-    return SourceScene("ngp", root, views, "camera_axes", notes=notes, split_source="seeded")
+    scale = float(meta.get("scale", NGP_DEFAULT_SCALE))
+    if not scale > 0:
+        raise LtraceError(f"{path}: 'scale' must be positive, got {scale}")
+    return SourceScene("ngp", root, views, "camera_axes", bound_radius=0.5 * math.sqrt(3.0) / scale,
+                       notes=notes, split_source="seeded")

@@ -1,7 +1,7 @@
 """Putting a scene into the unit sphere: x_norm = (x_orig - center) * scale.
 
-Three ways to find the sphere (each reader picks one, see its docstring); all return the bound
-as (center (3,), radius) in source units, and the normalization maps it onto the unit sphere:
+Ways to find the sphere (each reader picks one, see its docstring); each gives the bound as
+(center (3,), radius) in source units, and the normalization maps it onto the unit sphere:
 
 - ``mesh_sphere``: a ground-truth mesh's bounding sphere (centre of the vertices' bounding box,
   radius to the farthest vertex).
@@ -11,9 +11,8 @@ as (center (3,), radius) in source units, and the normalization maps it onto the
   (alpha > 0.5), so every voxel that contains a piece of the object survives, and the sphere
   holds the object. Voxels that project outside an image are carved: the object is assumed seen
   whole in every view (true of NeRF-synthetic and NeRFactor renders).
-- ``camera_axes_sphere``: without masks or mesh, the point nearest to every optical axis (least
-  squares), and the largest sphere around it that lies inside every camera's view frustum (the
-  object of an object-centric capture is seen whole from every view).
+- ``axes_meeting_point``: without masks or mesh, the point nearest to every optical axis (least
+  squares) as the centre; the radius then comes from the format (``ngp``: its scene cube).
 """
 
 from __future__ import annotations
@@ -91,36 +90,6 @@ def axes_meeting_point(cams: list[Camera]) -> np.ndarray:
     if np.linalg.cond(A) > 1e8:
         raise LtraceError("cannot place the object: the cameras' optical axes are (nearly) parallel")
     return np.linalg.solve(A, b)
-
-
-def _frustum_bounds(cam: Camera) -> tuple[float, float, float, float]:
-    """Undistorted normalized x_left, x_right, y_top, y_bottom of the largest axis-aligned
-    rectangle inside the image's field of view."""
-    n = 64
-    t = np.linspace(0.0, 1.0, n)
-    W, H = cam.width, cam.height
-    edges = {
-        "l": np.stack([np.zeros(n), t * H], 1), "r": np.stack([np.full(n, W), t * H], 1),
-        "t": np.stack([t * W, np.zeros(n)], 1), "b": np.stack([t * W, np.full(n, H)], 1),
-    }
-    xy = {k: cam.pixels_to_normalized(v) for k, v in edges.items()}
-    return xy["l"][:, 0].max(), xy["r"][:, 0].min(), xy["t"][:, 1].max(), xy["b"][:, 1].min()
-
-
-def camera_axes_sphere(cams: list[Camera]) -> tuple[np.ndarray, float]:
-    """(center, radius): the axes' meeting point and the largest sphere around it inside every
-    view frustum (distance to the four side planes of each camera)."""
-    c = axes_meeting_point(cams)
-    r = np.inf
-    for cam in cams:
-        p = cam.w2c[:3, :3] @ c + cam.w2c[:3, 3]
-        xl, xr, yt, yb = _frustum_bounds(cam)
-        d = [(p[0] - xl * p[2]) / np.hypot(1, xl), (xr * p[2] - p[0]) / np.hypot(1, xr),
-             (p[1] - yt * p[2]) / np.hypot(1, yt), (yb * p[2] - p[1]) / np.hypot(1, yb), p[2]]
-        r = min(r, *d)
-    if not r > 0:
-        raise LtraceError("cannot place the object: the optical axes' meeting point is outside some camera's view")
-    return c, float(r)
 
 
 def _carve(cams: list[Camera], dists: list[np.ndarray], lo: np.ndarray, hi: np.ndarray,

@@ -41,8 +41,8 @@ class SourceScene:
     normalization: how to put it in the unit sphere, one of "gt_mesh" (bounding sphere of
     ``gt_mesh``), "given" (``given_normalization`` (scale, center (3,)) from the format itself,
     e.g. the NeuS scale_mat), "visual_hull" (bounding sphere of a visual hull of the masks),
-    "camera_axes" (the largest sphere around the optical axes' meeting point seen whole by every
-    camera). notes: one-line remarks for the user (skipped views, made-up splits...).
+    "camera_axes" (centre: the optical axes' meeting point; radius: ``bound_radius``, from the
+    format). notes: one-line remarks for the user (skipped views, made-up splits...).
     """
 
     format: str
@@ -50,6 +50,7 @@ class SourceScene:
     views: list[SourceView]
     normalization: str
     given_normalization: tuple[float, np.ndarray] | None = None
+    bound_radius: float | None = None
     gt_mesh: Path | None = None
     gt_light: Path | None = None      # light on the light grid (e.g. 16x32), lat-long EXR
     gt_probe: Path | None = None      # full-resolution training probe, lat-long EXR
