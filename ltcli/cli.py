@@ -165,16 +165,59 @@ def factorize_cmd() -> None:
 
 # ---------------------------------------------------------------------------- relight
 @app.command("relight")
-def relight_cmd() -> None:
-    """Relight the factorized model under new HDR probes."""
-    _not_built("relight", "relight/evaluate issue")
+def relight_cmd(
+    target: Optional[str] = TargetArg,
+    workspace: Optional[Path] = WorkspaceOpt,
+    probe: list[str] = typer.Option([], "--probe", help="Light probe (EXR/HDR, lat-long 2:1); a bare name is looked "
+                                    "up in the current folder, then in $LTRACE_PROBES. Repeat for several."),
+    rotate: float = typer.Option(0.0, "--rotate", help="Rotate the probes about +Z by DEG (right-handed: +90 turns +X to +Y)."),
+    exposure: str = typer.Option("none", "--exposure", help="none | match-mean | match-learned | paper "
+                                 "(see ltcli/relight/exposure.py)."),
+    views: str = typer.Option("test", "--views", help="Split to render: train, val or test."),
+    olat: Optional[str] = typer.Option(None, "--olat", help="OLAT renders for these texels: indices or row:col, comma-separated."),
+    olat_intensity: float = typer.Option(200.0, "--olat-intensity", help="Radiance of an OLAT texel."),
+    res: Optional[int] = typer.Option(None, "--res", help="Longest image side in pixels (integer downscale of the views)."),
+    lights: Optional[str] = typer.Option(None, "--lights", help="Light grid HxW for the probes (default: the factors' grid)."),
+    method: str = typer.Option("ltrace", "--method", help="Shadow rays: ltrace (L-Tracing)."),
+    iters: int = typer.Option(20, "--iters", help="L-Tracing steps per shadow ray."),
+    from_: Optional[str] = typer.Option(None, "--from", help="Factors version, e.g. factors/v002 (default: newest current)."),
+    force: bool = ForceOpt,
+) -> None:
+    """Relight the factorized model under new HDR probes (EXR + PNG per view and probe, contact sheet)."""
+    from stages import relight
+
+    ws = resolve_target(target, workspace)
+    art = relight.run(ws, {"probes": probe, "rotate": rotate, "exposure": exposure, "views": views,
+                           "olat": olat or [], "olat_intensity": olat_intensity, "res": res, "lights": lights,
+                           "method": method, "iters": iters, "from": from_, "force": force})
+    m = art.metrics
+    for q in m["probes"]:
+        clamped = f", {q['negatives_clamped']} negative values clamped" if q["negatives_clamped"] else ""
+        typer.echo(f"probe {q['name']}: {q['source_size'][1]}x{q['source_size'][0]} -> {m['light_grid']}, "
+                   f"exposure x{q['exposure_scale']:.4g}{clamped}")
+    typer.echo(f"{art.path}: {len(m['views'])} views x {len(m['probes'])} probes, "
+               f"{m['seconds_per_view']:.1f} s/view; contact sheet {art.path / 'contact_sheet.png'}")
 
 
 # ---------------------------------------------------------------------------- evaluate
 @app.command("evaluate")
-def evaluate_cmd() -> None:
+def evaluate_cmd(
+    target: Optional[str] = TargetArg,
+    workspace: Optional[Path] = WorkspaceOpt,
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Also write the records (one per scene x method x "
+                                            "table x metric) to this JSON file."),
+    lpips: str = typer.Option("alex", "--lpips", help="LPIPS backbone: alex, vgg or none (n/a without local weights)."),
+    relight: list[str] = typer.Option([], "--relight", help="Relight artifacts to evaluate, e.g. relight/v002 "
+                                      "(repeat; default: every current one)."),
+    force: bool = ForceOpt,
+) -> None:
     """PSNR/SSIM/LPIPS tables for novel views, albedo, relighting, geometry and visibility."""
-    _not_built("evaluate", "relight/evaluate issue")
+    from stages import evaluate
+
+    ws = resolve_target(target, workspace)
+    art = evaluate.run(ws, {"lpips": lpips, "relight": relight, "json": json_out, "force": force})
+    typer.echo(art.file("tables.md").read_text())
+    typer.echo(f"{art.path}: tables.md, tables.csv, records.json; LPIPS {art.metrics['lpips']}")
 
 
 # ---------------------------------------------------------------------------- run

@@ -37,7 +37,7 @@ from ltcli.io import probes
 from ltcli.lights import LightGrid
 from ltcli.relight.exposure import RULES, exposure_scales
 from ltcli.relight.job import RelightJob, run_job
-from ltcli.relight.probe import PreparedProbe, olat_light, prepare_probe, resolve_probe
+from ltcli.relight.probe import PreparedProbe, olat_light, parse_texels, prepare_probe, resolve_probe
 from ltcli.relight.views import factorizer_material, ltrace_visibility
 from ltcli.sdf.base import SDF
 from ltcli.sdf.grid import GridSDF
@@ -76,7 +76,8 @@ def _params(params: dict) -> dict:
     if len({Path(x).stem for x in p["probes"]}) != len(p["probes"]):
         raise LtraceError("relight: two probes share a file name; outputs are filed by name")
     p["rotate"], p["olat_intensity"], p["iters"] = float(p["rotate"]), float(p["olat_intensity"]), int(p["iters"])
-    p["olat"] = [int(k) for k in p["olat"]]
+    if not isinstance(p["olat"], str):
+        p["olat"] = [int(k) for k in p["olat"]]
     return p
 
 
@@ -146,6 +147,7 @@ def run(ws: Workspace, params: dict) -> Artifact:
         probes.resample_probe(learned.reshape(train_grid.h, train_grid.w, 3), grid.h, grid.w).reshape(-1, 3)
     prepared: list[PreparedProbe] = [prepare_probe(x, grid, p["rotate"], filter=p["filter"]) for x in p["probes"]]
     scales = exposure_scales(p["exposure"], [q.light for q in prepared], grid, learned_on_grid) if prepared else []
+    p["olat"] = parse_texels(p["olat"], grid) if isinstance(p["olat"], str) else p["olat"]
     for k in p["olat"]:
         olat_light(grid, k)                              # range check before anything is written
     hits_sdf = _load_surface(surface)

@@ -54,3 +54,19 @@ def test_relight_job_writes_every_view_probe_and_olat_with_closed_form_values(tm
     assert sheet.shape[0] > 2 * 32 and sheet.shape[1] > 2 * 32          # 2 views x (learned + 1 probe) + header
     olat = exr.read_rgb_exr(out / f"olat/{grid.w + 2:04d}/b.exr")
     assert olat.max() > 0 and (olat[mask] == 0).any()                  # lit side and dark side
+
+
+def test_relight_cli_rejects_an_unknown_probe_in_one_line(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from ltcli.workspace import Workspace
+
+    ws = Workspace(tmp_path / "ws")
+    ws.ensure()
+    env = dict(os.environ, LTRACE_RUNS=str(tmp_path / "runs"), LTRACE_PROBES=str(tmp_path))
+    r = subprocess.run([sys.executable, "-m", "ltcli.cli", "relight", str(ws.root), "--probe", "city.exr"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert r.returncode == 2 and r.stderr.startswith("error: light probe city.exr not found")
+    assert r.stderr.strip().count("\n") == 0 and not (ws.root / "relight").exists()

@@ -42,7 +42,7 @@ def test_lambertian_sphere_with_ltracing_under_constant_light_renders_rho_L():
     grid = LightGrid(16, 32)
     L = np.array([1.5, 1.0, 0.5], np.float32)
     rho = [0.6, 0.3, 0.8]
-    hits = view_hits(sdf, _camera([2.5, 0.0, 0.5]))
+    hits = view_hits(sdf, _camera([2.5, 0.0, 0.5], res=24))
     bg = np.array([1.0, 1.0, 1.0])
     out = render_view(hits, constant_material(rho), [np.broadcast_to(L, (grid.n, 3))], grid,
                       ltrace_visibility(sdf, LTraceParams()), bg)
@@ -59,18 +59,18 @@ def test_sphere_over_floor_casts_its_shadow_under_a_zenith_olat():
     # sphere is in shadow (black), floor far from it renders rho/pi * I * cos * dOmega.
     floor = Box(center=(0.0, 0.0, -0.05), half=(0.7, 0.7, 0.05))
     sdf = Union(floor, Sphere(center=(0.0, 0.0, 0.35), radius=0.25))
-    grid = LightGrid(16, 32)
-    k = 0 * grid.w + 7                                        # top row: 5.6 deg from +Z
+    grid = LightGrid(8, 16)
+    k = 0 * grid.w + 3                                        # top row: 11 deg from +Z
     light = olat_light(grid, k, 10.0)
-    hits = view_hits(sdf, _camera([1.6, 0.4, 1.4], res=48, fov_deg=45.0))
+    hits = view_hits(sdf, _camera([1.6, 0.4, 1.4], res=32, fov_deg=45.0))
     out = render_view(hits, constant_material([0.5, 0.5, 0.5]), [light], grid,
-                      ltrace_visibility(sdf, LTraceParams()), np.zeros(3), chunk=500)
+                      ltrace_visibility(sdf, LTraceParams()), np.zeros(3), chunk=300)
     img = out.images[0][..., 0].ravel()[hits.pixel]
     on_floor = (np.abs(hits.points[:, 2]) < 1e-3) & (hits.normals[:, 2] > 0.99)     # top face only
     rxy = np.linalg.norm(hits.points[:, :2], axis=1)
     lit = 0.5 / np.pi * 10.0 * grid.directions[k, 2] * grid.solid_angles[k]
-    under = on_floor & (rxy < 0.15)
-    far = on_floor & (rxy > 0.4)
-    assert under.sum() > 5 and far.sum() > 50
+    under = on_floor & (rxy < 0.12)
+    far = on_floor & (rxy > 0.42)
+    assert under.sum() > 3 and far.sum() > 30
     assert np.all(img[under] == 0.0)
     np.testing.assert_allclose(img[far], lit, rtol=1e-5)

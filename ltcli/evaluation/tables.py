@@ -80,9 +80,11 @@ def to_markdown(records: list[Record], title: str = "ltrace evaluation") -> str:
                       "| Method | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
             for m in methods:
                 lines.append(f"| {m} | " + " | ".join(_fmt(cells.get((m, c)), info.fmt) for c in cols) + " |")
-            notes = _ordered(f"{r.scene} / {r.method}: {r.note}" for r in records
-                             if r.table == table and r.metric == metric and r.value is None and r.note)
-            lines += [""] + ([f"n/a: {'; '.join(notes)}", ""] if notes else [])
+            lines.append("")
+            missing = [r for r in records if r.table == table and r.metric == metric and r.value is None and r.note]
+            for note in _ordered(r.note for r in missing):
+                who = ", ".join(_ordered(f"{r.scene} / {r.method}" for r in missing if r.note == note))
+                lines += [f"n/a ({who}): {note.removeprefix('n/a: ')}", ""]
     return "\n".join(lines).rstrip() + "\n"
 
 

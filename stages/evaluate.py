@@ -1,0 +1,223 @@
+"""``ltrace evaluate``: dataset ground truth + relight artifacts (+ mesh, visibility) -> an ``eval``
+artifact of tables and plots.
+
+Methods: one per relight artifact (default every current one), labelled by the visibility
+method its factors were trained with, as the supplementary does ("Ours, LT" = L-Tracing,
+"Ours, VI" = volume integration, "Ours, mesh" = mesh ray casting; the relight version is
+appended when two share a label). Per method, on the relight's views (``ltcli.evaluation.scoring``):
+
+- ``novel_view``: ``novel/<view>.exr`` (the learned light) vs the dataset image;
+- ``albedo_raw`` / ``albedo_aligned``: ``albedo/<view>.exr`` vs ground-truth albedo;
+- ``relight_*``: ``relit/<probe>/<view>.exr`` vs the ground-truth relit image of that probe name;
+- ``time``: wall seconds (manifest ``timings.total``) of every artifact of the method's chain.
+
+Predictions are composited on the dataset background with the ground-truth coverage as alpha
+(the foreground mask); ground truth is block-averaged to the render size when relight ran at
+``--res``. Per surface: ``geometry`` from the mesh artifact's metrics (Chamfer-L1, normal
+consistency, F-score vs the GT mesh); ``visibility`` from the visibility artifact's metrics when
+it reports agreement with exact visibility. A table is left out when its ground truth is absent.
+
+Payload: ``tables.md``, ``tables.csv``, ``records.json`` (``ltcli.evaluation.tables``), and
+``plots/pareto_relight.png`` (relit PSNR vs chain wall time, Pareto front), ``plots/psnr_vs_time.png``
+(novel-view PSNR vs chain wall time). ``json`` (``--json FILE``) copies ``records.json`` to FILE.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from ltcli.dataset import Dataset, View
+from ltcli.datasets.load import block_mean
+from ltcli.errors import LtraceError
+from ltcli.evaluation import plots, scoring, tables
+from ltcli.evaluation.records import Record
+from ltcli.io import exr
+from ltcli.io.images import atomic_path
+from ltcli.metrics.lpips import load_lpips
+from ltcli.workspace import STAGES, Artifact, Workspace
+
+DEFAULTS: dict[str, Any] = {"lpips": "alex", "relight": []}
+LABELS = {"ltrace": "Ours, LT", "volume": "Ours, VI", "mesh": "Ours, mesh"}
+GEOMETRY_KEYS = ("chamfer_l1", "normal_consistency", "fscore")
+VISIBILITY_KEYS = ("agreement", "false_shadow", "false_light")
+
+
+def _params(params: dict) -> dict:
+    bad = set(params) - set(DEFAULTS)
+    if bad:
+        raise LtraceError(f"evaluate: unknown parameters {sorted(bad)}")
+    p = {**DEFAULTS, **{k: v for k, v in params.items() if v is not None}}
+    if p["lpips"] not in ("alex", "vgg", "none"):
+        raise LtraceError(f"--lpips must be alex, vgg or none; got {p['lpips']!r}")
+    p["relight"] = sorted(r if r.startswith("relight/") else f"relight/{r}" for r in p["relight"])
+    return p
+
+
+def _chain(ws: Workspace, art: Artifact) -> dict[str, Artifact]:
+    """Every artifact ``art`` was made from (and itself), by stage (the first found per stage)."""
+    found: dict[str, Artifact] = {art.stage: art}
+    queue = [art]
+    while queue:
+        a = queue.pop(0)
+        for ref in a.inputs.values():
+            st, ver = ref["ref"].split("/")
+            if st not in found:
+                found[st] = ws.get(st, ver)
+                queue.append(found[st])
+    return found
+
+
+def _label(chain: dict[str, Artifact]) -> str:
+    vis = chain.get("visibility")
+    method = vis.params.get("method", "ltrace") if vis is not None else None
+    return LABELS.get(method, "Ours") if method else "Ours"
+
+
+def _gt_at(img: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Ground truth block-averaged to a render of ``shape`` (H, W[, C])."""
+    if img.shape[:2] == shape[:2]:
+        return img
+    n = img.shape[1] // shape[1]
+    out = block_mean(np.asarray(img, np.float32), n)
+    if out.shape[:2] != shape[:2]:
+        raise LtraceError(f"render of {shape[1]}x{shape[0]} is not the ground truth {img.shape[1]}x{img.shape[0]} / {n}")
+    return out
+
+
+def _method_records(scene: str, method: str, rel: Artifact, ds: Dataset, lpips_net: str | None) -> list[Record]:
+    """novel_view, albedo and relight records of one relight artifact."""
+    views: list[View] = [ds.view(n) for n in rel.metrics["views"]]
+    bg = ds.background
+    probes = [q["name"] for q in rel.metrics["probes"]]
+    nv: tuple[list, list, list] = ([], [], [])
+    al: tuple[list, list, list] = ([], [], [])
+    rl: dict[str, tuple[list, list, list]] = {}
+    with Progress(TextColumn("[bold]evaluate[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), transient=True) as bar:
+        task = bar.add_task(f"{method}: reading views", total=len(views))
+        for v in views:
+            novel = exr.read_rgb_exr(rel.file(f"novel/{v.name}.exr"))
+            alpha = _gt_at(v.alpha(), novel.shape)
+            for bucket, pred, gt in ((nv, novel, v.rgb()), (al, exr.read_rgb_exr(rel.file(f"albedo/{v.name}.exr")),
+                                                             v.gt("albedo"))):
+                if gt is None:
+                    continue
+                gt = _gt_at(gt, novel.shape)
+                if bucket is al:
+                    gt = scoring.composite(gt, alpha, bg)
+                bucket[0].append(scoring.composite(pred, alpha, bg))
+                bucket[1].append(gt)
+                bucket[2].append(alpha)
+            for probe in probes:
+                gt = v.relit(probe)
+                if gt is None:
+                    continue
+                pred = exr.read_rgb_exr(rel.file(f"relit/{probe}/{v.name}.exr"))
+                b = rl.setdefault(probe, ([], [], []))
+                b[0].append(scoring.composite(pred, alpha, bg))
+                b[1].append(_gt_at(gt, pred.shape))
+                b[2].append(alpha)
+            bar.advance(task)
+    recs: list[Record] = []
+    if nv[0]:
+        recs += scoring.image_set_records(scene, method, "novel_view", *nv, lpips_net=lpips_net)
+    if al[0]:
+        recs += scoring.raw_aligned_records(scene, method, "albedo", *al, lpips_net=lpips_net)[0]
+    recs += scoring.relight_records(scene, method, rl, lpips_net=lpips_net)
+    return recs
+
+
+def _time_records(scene: str, method: str, chain: dict[str, Artifact]) -> list[Record]:
+    recs = [Record(scene, method, "time", st, float(chain[st].manifest["timings"]["total"]))
+            for st in STAGES if st in chain and "total" in chain[st].manifest["timings"]]
+    if recs:
+        recs.append(Record(scene, method, "time", "total", sum(r.value or 0.0 for r in recs)))
+    return recs
+
+
+def _artifact_records(scene: str, method: str, table: str, art: Artifact | None, keys: tuple[str, ...]) -> list[Record]:
+    """Metrics an upstream artifact already measured (geometry, visibility agreement)."""
+    if art is None:
+        return []
+    return [Record(scene, method, table, k, float(art.metrics[k])) for k in keys
+            if isinstance(art.metrics.get(k), (int, float))]
+
+
+def _plots(out: Path, records: list[Record]) -> list[str]:
+    """Write the plots the records support; returns their payload paths."""
+    (out / "plots").mkdir()
+    made = []
+    total = {(r.scene, r.method): r.value for r in records if r.table == "time" and r.metric == "total"}
+    for table, name, ylabel in (("relight_aligned", "pareto_relight.png", "relit PSNR, aligned (dB)"),
+                                ("novel_view", "psnr_vs_time.png", "novel-view PSNR (dB)")):
+        pts = [(f"{r.method} ({r.scene})", total[(r.scene, r.method)], r.value) for r in records
+               if r.table == table and r.metric == "psnr" and r.value is not None and np.isfinite(r.value)
+               and (total.get((r.scene, r.method)) or 0) > 0]
+        if not pts:
+            continue
+        labels, secs, vals = zip(*pts)
+        if name.startswith("pareto"):
+            plots.pareto_plot(out / "plots" / name, list(labels), list(secs), list(vals), ylabel,
+                              title="speed / accuracy: relighting")
+        else:
+            plots.curve_plot(out / "plots" / name, {lab: ([s], [v]) for lab, s, v in pts}, ylabel,
+                             title="novel-view PSNR vs wall time of the chain")
+        made.append(f"plots/{name}")
+    return made
+
+
+def run(ws: Workspace, params: dict) -> Artifact:
+    """Evaluate a workspace; ``params['json']`` (optional) gets a copy of the records."""
+    params = dict(params)
+    force, json_out = bool(params.pop("force", False)), params.pop("json", None)
+    p = _params(params)
+    if json_out is not None and not Path(json_out).parent.is_dir():
+        raise LtraceError(f"--json {json_out}: folder {Path(json_out).parent} does not exist")
+    rels = [ws.get(*r.split("/")) for r in p["relight"]] or \
+        [a for a in ws.versions("relight") if ws.state(a) == "current"]
+    mesh = ws.latest_current("mesh")
+    if not rels and mesh is None:
+        raise LtraceError(f"nothing to evaluate in {ws.root}: no current relight or mesh artifact")
+    datasets = {_chain(ws, a)["dataset"].ref for a in rels}
+    if len(datasets) > 1:
+        raise LtraceError(f"the relight artifacts come from different datasets ({', '.join(sorted(datasets))})")
+    dataset = _chain(ws, rels[0])["dataset"] if rels else _chain(ws, mesh)["dataset"]  # type: ignore[arg-type]
+    ds = Dataset(dataset)
+    lpips_net = None if p["lpips"] == "none" else p["lpips"]
+    lpips_state = "not requested" if lpips_net is None else (load_lpips(lpips_net)[1] or "computed")
+    scene = ws.root.resolve().name
+    inputs: dict[str, Artifact] = {"dataset": dataset, **{f"relight_{a.version}": a for a in rels}}
+    if mesh is not None:
+        inputs["mesh"] = mesh
+    with ws.open_run("eval", {**p, "relight": [a.ref for a in rels]}, inputs=inputs, force=force) as run:
+        if run.cached is None:
+            records: list[Record] = []
+            methods: dict[str, str] = {}
+            for a in rels:
+                chain = _chain(ws, a)
+                label = _label(chain)
+                label = label if label not in methods else f"{label} ({a.version})"
+                methods[label] = a.ref
+                with run.timer("images"):
+                    records += _method_records(scene, label, a, ds, lpips_net)
+                records += _artifact_records(scene, label, "visibility", chain.get("visibility"), VISIBILITY_KEYS)
+                records += _time_records(scene, label, chain)
+            records += _artifact_records(scene, "Ours", "geometry", mesh, GEOMETRY_KEYS)
+            out = run.dir
+            tables.write_markdown(out / "tables.md", records, title=f"ltrace evaluation: {scene}")
+            tables.write_csv(out / "tables.csv", records)
+            tables.write_json(out / "records.json", records, {"scene": scene, "methods": methods})
+            made = _plots(out, records)
+            run.metrics.update({"scene": scene, "methods": methods, "records": len(records),
+                                "lpips": "computed" if lpips_state == "computed" else f"n/a: {lpips_state}",
+                                "tables": tables.table_order(records), "plots": made})
+    assert run.artifact is not None
+    if json_out is not None:
+        with atomic_path(json_out) as tmp:
+            shutil.copyfile(run.artifact.file("records.json"), tmp)
+    return run.artifact
