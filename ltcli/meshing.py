@@ -47,6 +47,13 @@ def sdf_slabs(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, slab: int = 32
         x0 = x1
 
 
+def sample_grid(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, out: np.ndarray, slab: int = 32) -> None:
+    """Fill ``out`` (res, res, res), e.g. a ``np.memmap``, with the SDF samples in [z, y, x]
+    order (``ltcli.sdf.GridSDF`` layout), one slab at a time."""
+    for x0, vals in sdf_slabs(sdf, res, np.asarray(lo, np.float64), np.asarray(hi, np.float64), slab):
+        out[:, :, x0:x0 + vals.shape[0]] = vals.transpose(2, 1, 0)
+
+
 def extract_mesh(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, *, level: float = 0.0, slab: int = 32,
                  largest_component: bool = False, grid_out: np.ndarray | None = None) -> trimesh.Trimesh:
     """Marching cubes of ``sdf`` = ``level`` over the box [lo, hi] at res^3 samples.

@@ -63,3 +63,25 @@ def views(n: int, size: int, seed: int = 0) -> list[ViewRays]:
 
 
 WHITE = torch.ones(3)
+
+
+def write_blender(root, n_train: int, n_val: int, n_test: int, size: int) -> None:
+    """A NeRF-synthetic folder of the sphere: transforms_{train,val,test}.json + RGBA PNGs (OpenGL poses)."""
+    import json
+    from pathlib import Path
+
+    from ltcli.io.images import write_png
+
+    root = Path(root)
+    cams = cameras(n_train + n_val + n_test, size)
+    flip = np.diag([1.0, -1.0, -1.0, 1.0])
+    a, b = n_train, n_train + n_val
+    for split, idx in (("train", range(a)), ("val", range(a, b)), ("test", range(b, b + n_test))):
+        (root / split).mkdir(parents=True, exist_ok=True)
+        frames = []
+        for k in idx:
+            rgb, a = render(cams[k])
+            write_png(root / split / f"r_{k}.png", np.concatenate([rgb, a[..., None]], -1))
+            frames.append({"file_path": f"./{split}/r_{k}", "transform_matrix": (cams[k].c2w @ flip).tolist()})
+        fov = 2 * np.arctan(size / (2 * cams[0].fx))
+        (root / f"transforms_{split}.json").write_text(json.dumps({"camera_angle_x": fov, "frames": frames}))

@@ -121,25 +121,6 @@ def _tiny_cfg(iters: int, **kw) -> TrainConfig:
     return cfg
 
 
-def test_training_on_an_analytic_sphere_recovers_its_surface(tmp_path):
-    torch.set_num_threads(1)
-    vs = scene.views(10, 24)
-    cfg = _tiny_cfg(160, batch_rays=256)
-    cfg.field = FieldConfig(kind="grid", sdf_resolutions=(16, 32), color_resolution=16, init_radius=0.3)
-    cfg.render = RenderConfig(32, 32, 2)
-    tr = Trainer(cfg, RayBank.from_views(vs[1:]), vs[:1], scene.WHITE, tmp_path, progress=False)
-    x0 = torch.nn.functional.normalize(torch.randn(3000, 3, generator=torch.Generator().manual_seed(0)), dim=-1)
-    before = float(tr.model.field.sdf(scene.RADIUS * x0).detach().abs().mean())
-    res = tr.train()
-    err = tr.model.field.sdf(scene.RADIUS * x0).detach().abs()
-    assert before == pytest.approx(0.2, abs=1e-5)                  # init radius 0.3 vs truth 0.5
-    assert res.finished and res.step == 160
-    # one pixel of these 24 px views spans ~0.08 world units at the sphere: the zero level must be
-    # recovered to sub-pixel accuracy (the L1 photometric optimum at s ~ 100 itself sits ~0.02 inside)
-    assert float(err.mean()) < 0.05
-    assert tr.validate() > 20.0                                     # held-out view, sRGB PSNR
-
-
 def test_resume_continues_bit_for_bit(tmp_path):
     torch.set_num_threads(1)
     vs = scene.views(4, 12)
@@ -185,3 +166,15 @@ def test_config_round_trip():
     assert cfg.field.kind == "mlp" and cfg.iters == 150_000 and cfg.batch_rays == 1024 and cfg.lr == 5e-4
     with pytest.raises(LtraceError, match="unknown preset"):
         preset("turbo")
+
+
+def test_visual_hull_box_contains_the_sphere_and_is_tight():
+    from ltcli.neus.bounds import visual_hull_aabb
+
+    cams = scene.cameras(12, 32)
+    alphas = [scene.render(c)[1] for c in cams]
+    lo, hi = visual_hull_aabb(cams, alphas, res=64, margin=0.0)
+    assert all(lo_k <= -0.5 + 1e-6 for lo_k in lo) and all(hi_k >= 0.5 - 1e-6 for hi_k in hi)
+    assert all(lo_k > -0.75 for lo_k in lo) and all(hi_k < 0.75 for hi_k in hi)
+    ones = [np.ones_like(a) for a in alphas]
+    assert visual_hull_aabb(cams, ones, res=16, margin=0.0) == ((-1.0,) * 3, (1.0,) * 3)

@@ -28,6 +28,7 @@ class TrainConfig:
     warmup_frac: float = PAPER_WARMUP_FRAC
     final_lr_ratio: float = PAPER_FINAL_RATIO
     anneal_frac: float = 50.0 / 300.0          # NeuS: cos anneal over the first 50k of 300k
+    init_variance: float = 0.3                # s = exp(10 * variance) at the start (NeuS: 0.3 -> s = 20)
     eikonal_weight: float = 0.1
     eikonal_random_points: int = 0            # extra uniform points in the box for the eikonal term
     mask_weight: float = 0.1

@@ -66,7 +66,7 @@ class Trainer:
         self.out_dir = Path(out_dir)
         self.progress = progress
         torch.manual_seed(cfg.seed)
-        self.model = NeuSModel(build_field(cfg.field)).to(self.device)
+        self.model = NeuSModel(build_field(cfg.field), cfg.init_variance).to(self.device)
         tables = {id(p) for p in self.model.field.table_parameters()}
         groups = [{"params": [p for p in self.model.parameters() if id(p) not in tables], "base_lr": cfg.lr}]
         if tables:

@@ -1,0 +1,92 @@
+"""Stage ``extract-mesh``: surface artifact -> mesh artifact.
+
+Payload: ``mesh.<fmt>`` (normalized frame; vertex normals, optional vertex colors),
+``mesh_original.<fmt>`` with ``original_units`` (the dataset's original frame and units),
+``sdf_grid.npy`` (R^3 float32, [z, y, x], over [-1, 1]^3: ``ltcli.sdf.GridSDF(values, bound=1)``)
+with ``sdf_grid.json``, ``turntable.png``. Metrics against the dataset's ground-truth mesh
+(``ltcli.metrics.mesh``) when it has one.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import trimesh
+
+from ltcli.dataset import Dataset
+from ltcli.errors import LtraceError
+from ltcli.io.images import write_png
+from ltcli.meshing import extract_mesh, sample_grid, save_mesh_file, turntable, vertex_colors
+from ltcli.metrics.mesh import mesh_metrics
+from ltcli.sdf.neural import load_surface_sdf
+from ltcli.workspace import Artifact, Workspace
+
+DEFAULTS = {"resolution": 256, "grid_resolution": 128, "largest_component": False, "format": "ply",
+            "colors": True, "original_units": False}
+GRID_BOUND = 1.0
+
+
+def _params(params: dict) -> dict:
+    bad = set(params) - set(DEFAULTS)
+    if bad:
+        raise LtraceError(f"extract-mesh: unknown parameters {sorted(bad)}")
+    p = {**DEFAULTS, **params}
+    if p["format"] not in ("ply", "obj", "glb"):
+        raise LtraceError(f"--format must be ply, obj or glb, got '{p['format']}'")
+    if int(p["resolution"]) < 16 or int(p["grid_resolution"]) < 2:
+        raise LtraceError("--resolution must be >= 16 and --grid-resolution >= 2")
+    return p
+
+
+def run(ws: Workspace, params: dict) -> Artifact:
+    """Mesh the newest current surface (or ``params['from']``); ``force`` reruns."""
+    params = dict(params)
+    force, spec = bool(params.pop("force", False)), params.pop("from", None)
+    p = _params(params)
+    surface = ws.resolve_input("surface", spec)
+    ds_ref = surface.inputs.get("dataset", {}).get("ref")
+    if ds_ref is None:
+        raise LtraceError(f"{surface.ref} records no dataset input")
+    stage, version = ds_ref.split("/")
+    dataset = ws.get(stage, version)
+    ds = Dataset(dataset)
+    sdf = load_surface_sdf(surface.path)
+    cfg = json.loads(surface.file("config.json").read_text())
+    lo, hi = (np.array(c, np.float64) for c in cfg["field"]["aabb"]) if cfg["field"]["kind"] == "grid" else \
+        (np.full(3, -1.0), np.full(3, 1.0))
+    with ws.open_run("mesh", p, inputs={"surface": surface, "dataset": dataset}, force=force) as run:
+        if run.cached is not None:
+            return run.cached
+        out = run.dir
+        with run.timer("marching_cubes"):
+            mesh = extract_mesh(sdf, int(p["resolution"]), lo, hi, largest_component=bool(p["largest_component"]))
+        if p["colors"]:
+            with run.timer("colors"):
+                mesh.visual.vertex_colors = vertex_colors(mesh, sdf.radiance)
+        save_mesh_file(out / f"mesh.{p['format']}", mesh)
+        if p["original_units"]:
+            orig = mesh.copy()
+            orig.apply_transform(np.asarray(ds.normalization["to_original"], np.float64))
+            save_mesh_file(out / f"mesh_original.{p['format']}", orig)
+        with run.timer("sdf_grid"):
+            r = int(p["grid_resolution"])
+            grid = np.lib.format.open_memmap(out / "sdf_grid.npy", mode="w+", dtype=np.float32, shape=(r, r, r))
+            sample_grid(sdf, r, np.full(3, -GRID_BOUND), np.full(3, GRID_BOUND), grid)
+            grid.flush()
+            del grid
+        (out / "sdf_grid.json").write_text(json.dumps({"resolution": r, "bound": GRID_BOUND, "order": "zyx",
+                                                       "lipschitz": sdf.lipschitz}))
+        with run.timer("turntable"):
+            write_png(out / "turntable.png", turntable(mesh), srgb_encode=False)
+        run.metrics.update({"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces)),
+                            "watertight": bool(mesh.is_watertight),
+                            "components": int(len(mesh.split(only_watertight=False))),
+                            "chamfer_l1": None, "chamfer_l1_pct": None, "normal_consistency": None, "fscore": None})
+        if ds.gt_mesh_path is not None:
+            with run.timer("metrics"):
+                gt = trimesh.load(ds.gt_mesh_path, force="mesh")
+                m = mesh_metrics(trimesh.Trimesh(mesh.vertices, mesh.faces, process=False), gt)
+            run.metrics.update(m.to_dict())
+    assert run.artifact is not None
+    return run.artifact

@@ -1,0 +1,193 @@
+"""Stage ``fit-surface``: dataset artifact -> surface artifact (NeuS SDF + radiance field).
+
+Payload: ``model.pt`` (field for downstream stages, ``ltcli.sdf.neural``), ``checkpoint.pt``
+(full training state), ``config.json``, ``history.json``, ``curve.png``, ``val/step_*.png``
+(RGB | target | sphere-traced normals | depth), ``test/<view>.exr`` + ``.png`` renders.
+
+Resume: training state lives in ``<workspace>/surface/.resume/<key>/`` (outside the atomic
+temp folder, which a killed run loses) and is checkpointed every ``ckpt_every`` steps;
+``resume=True`` continues from it bit for bit; a completed run removes it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ltcli.dataset import Dataset, View
+from ltcli.datasets.load import block_mean
+from ltcli.errors import LtraceError
+from ltcli.io import exr
+from ltcli.io.images import write_png
+from ltcli.metrics.image import image_metrics
+from ltcli.neus.bounds import visual_hull_aabb
+from ltcli.neus.config import PRESETS, TrainConfig, preset
+from ltcli.neus.trainer import CHECKPOINT, Trainer
+from ltcli.neus.views import RayBank, ViewRays, render_view
+from ltcli.sdf.neural import MODEL_FILE, measure_lipschitz, save_surface_model
+from ltcli.workspace import Artifact, Workspace
+
+DEFAULTS = {"preset": "fast", "iters": None, "batch_rays": None, "seed": 0, "val_every": None,
+            "test_views": 8, "device": "auto", "overrides": {}}
+
+
+def _params(params: dict) -> dict:
+    bad = set(params) - set(DEFAULTS)
+    if bad:
+        raise LtraceError(f"fit-surface: unknown parameters {sorted(bad)}")
+    p = {**DEFAULTS, **params}
+    if p["preset"] not in PRESETS:
+        raise LtraceError(f"unknown preset '{p['preset']}' (choose from {', '.join(PRESETS)})")
+    for k in ("iters", "batch_rays", "val_every"):
+        if p[k] is not None and int(p[k]) < (0 if k == "val_every" else 1):
+            raise LtraceError(f"--{k.replace('_', '-')} must be positive, got {p[k]}")
+    if int(p["test_views"]) < 0:
+        raise LtraceError(f"test_views must be >= 0, got {p['test_views']}")
+    return p
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise LtraceError("--device cuda asked for, but no CUDA device is available")
+    return torch.device(name)
+
+
+def _view_rays(view: View, max_side: int | None = None) -> ViewRays:
+    rgba = np.concatenate([view.rgb(), view.alpha()[..., None]], -1)
+    cam = view.camera
+    n = 1 if max_side is None else max(1, int(np.ceil(max(cam.width, cam.height) / max_side)))
+    if n > 1:
+        rgba, cam = block_mean(rgba, n), cam.scaled(1.0 / n)
+    return ViewRays.from_camera(view.name, cam, rgba[..., :3], rgba[..., 3])
+
+
+def _composited(views: list[ViewRays], bg: np.ndarray) -> bool:
+    """True when pixels outside the masks already show the background (synthetic data)."""
+    for v in views:
+        out = v.alpha.numpy() < 1e-3
+        if out.any() and np.abs(v.rgb.numpy()[out] - bg).max() > 2e-3:
+            return False
+    return True
+
+
+def build_config(p: dict, train: list[ViewRays], cams, bg: np.ndarray) -> TrainConfig:
+    """The preset with the command's overrides, the color-loss mode and the grid box set."""
+    cfg = preset(p["preset"])
+    if p["iters"] is not None:
+        cfg.iters = int(p["iters"])
+    if p["batch_rays"] is not None:
+        cfg.batch_rays = int(p["batch_rays"])
+    if p["val_every"] is not None:
+        cfg.val_every = int(p["val_every"])
+    cfg.seed = int(p["seed"])
+    d = cfg.to_dict()
+    for key, val in p["overrides"].items():          # "field.sdf_resolutions": [..], "lr": ..
+        *path, leaf = key.split(".")
+        node = d
+        for k in path:
+            node = node.get(k) if isinstance(node, dict) else None
+            if node is None:
+                break
+        if not isinstance(node, dict) or leaf not in node:
+            raise LtraceError(f"fit-surface: unknown override '{key}'")
+        node[leaf] = val
+    cfg = TrainConfig.from_dict(d)
+    cfg.color_loss_on = "all" if _composited(train, bg) else "mask"
+    if cfg.field.kind == "grid" and "field.aabb" not in p["overrides"]:
+        cfg.field.aabb = visual_hull_aabb(cams, [v.alpha.numpy() for v in train])
+    return cfg
+
+
+def _resume_dir(ws: Workspace, p: dict, dataset: Artifact) -> Path:
+    key = hashlib.sha256(json.dumps([p, dataset.digest], sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return ws.root / "surface" / ".resume" / key
+
+
+def _evaluate(trainer: Trainer, views: list[ViewRays], out: Path, masked: bool) -> dict:
+    """Render test views at full size, write EXR + PNG, return mean PSNR/SSIM (sRGB)."""
+    (out / "test").mkdir(parents=True, exist_ok=True)
+    per = []
+    for v in views:
+        r = render_view(trainer.model, v, trainer.background, trainer.cfg.render, hits=False)
+        exr.write_rgb_exr(out / "test" / f"{v.name}.exr", r["color"].astype(np.float32))
+        write_png(out / "test" / f"{v.name}.png", r["color"])
+        m = image_metrics(r["color"], v.rgb.numpy(), v.alpha.numpy() if masked else None)
+        per.append({"view": v.name, **m})
+    if not per:
+        return {"test_psnr": None, "test_ssim": None, "test_views": 0}
+    (out / "test" / "metrics.json").write_text(json.dumps(per, indent=1))
+    return {"test_psnr": float(np.mean([m["psnr"] for m in per])),
+            "test_ssim": float(np.mean([m["ssim"] for m in per])), "test_views": len(per)}
+
+
+def run(ws: Workspace, params: dict) -> Artifact:
+    """Fit the surface of the workspace's dataset (``params``: see ``DEFAULTS``; plus the
+    non-key options ``from`` (dataset spec), ``force``, ``resume``, ``progress`` and
+    ``stop_after`` (pause after that many steps, leaving a resumable state: raises LtraceError))."""
+    params = dict(params)
+    force, resume = bool(params.pop("force", False)), bool(params.pop("resume", False))
+    progress, stop_after = bool(params.pop("progress", True)), params.pop("stop_after", None)
+    spec = params.pop("from", None)
+    p = _params(params)
+    dataset = ws.resolve_input("dataset", spec)
+    ds = Dataset(dataset)
+    train_v = ds.split("train")
+    if not train_v:
+        raise LtraceError(f"{dataset.ref} has no train views")
+    val_v = (ds.split("val") or ds.split("test"))[:1]
+    test_v = ds.split("test")[: int(p["test_views"])]
+    device = _device(p["device"])
+    bg = ds.background
+    with ws.open_run("surface", p, inputs={"dataset": dataset}, force=force) as run:
+        if run.cached is not None:
+            return run.cached
+        with run.timer("load"):
+            train = [_view_rays(v) for v in train_v]
+        cfg = build_config(p, train, [v.camera for v in train_v], bg)
+        val = [_view_rays(v, cfg.val_max_side) for v in val_v]
+        state_dir = _resume_dir(ws, p, dataset)
+        if not resume and state_dir.exists():
+            shutil.rmtree(state_dir)
+        trainer = Trainer(cfg, RayBank.from_views(train), val, torch.from_numpy(bg), state_dir,
+                          device=device, progress=progress)
+        if resume and (state_dir / CHECKPOINT).exists():
+            trainer.load_checkpoint(state_dir / CHECKPOINT)
+        del train
+        with run.timer("train"):
+            result = trainer.train(max_steps=None if stop_after is None else int(stop_after))
+        if not result.finished:
+            raise LtraceError(f"fit-surface paused after step {result.step} of {cfg.iters}; "
+                              "continue with 'ltrace fit-surface --resume'")
+        out = run.dir
+        lo, hi = (torch.tensor(c, dtype=torch.float32, device=device) for c in cfg.field.aabb)
+        lip = measure_lipschitz(trainer.model.field, lo, hi, res=24)
+        save_surface_model(out / MODEL_FILE, cfg.field, trainer.model.field, float(trainer.model.inv_s().detach()), lip)
+        shutil.copy2(state_dir / CHECKPOINT, out / CHECKPOINT)
+        for name in ("curve.png", "val"):
+            src = state_dir / name
+            if src.is_dir():
+                shutil.copytree(src, out / name)
+            elif src.exists():
+                shutil.copy2(src, out / name)
+        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+        (out / "history.json").write_text(json.dumps(trainer.history))
+        test = [_view_rays(v) for v in test_v]
+        with run.timer("evaluate"):
+            run.metrics.update(_evaluate(trainer, test, out, cfg.color_loss_on == "mask"))
+        run.metrics.update({"iters": result.step, "wall_s": result.wall_s, "early_stopped": result.early_stopped,
+                            "best_val_psnr": result.best_val_psnr if np.isfinite(result.best_val_psnr) else None,
+                            "inv_s": float(trainer.model.inv_s().detach()), "lipschitz": lip,
+                            "field": cfg.field.kind, "color_loss_on": cfg.color_loss_on,
+                            "aabb": [list(cfg.field.aabb[0]), list(cfg.field.aabb[1])],
+                            "train_rays": len(trainer.train_rays), "device": str(device),
+                            "s_per_iter": result.wall_s / max(result.step, 1)})
+    shutil.rmtree(state_dir, ignore_errors=True)
+    assert run.artifact is not None
+    return run.artifact

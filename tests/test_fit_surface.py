@@ -1,0 +1,109 @@
+"""fit-surface and extract-mesh stages end to end on a tiny analytic-sphere dataset."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import neus_sphere_scene as scene
+from ltcli.errors import LtraceError
+from ltcli.sdf.grid import GridSDF
+from ltcli.sdf.neural import load_surface_sdf
+from ltcli.workspace import Workspace
+from stages import extract_mesh, fit_surface, ingest
+
+TINY = {"field.sdf_resolutions": [12, 24], "field.color_resolution": 12, "field.decoder_width": 16,
+        "render.n_samples": 24, "render.n_importance": 24, "render.up_sample_steps": 2}
+
+
+@pytest.fixture(scope="module")
+def sphere_ws(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sphere")
+    scene.write_blender(root / "src", 12, 1, 8, 24)
+    ws = Workspace(root / "ws")
+    ingest.run(ws, {"path": str(root / "src")})
+    return ws
+
+
+def _norm(ws):
+    from ltcli.dataset import Dataset
+    n = Dataset.from_workspace(ws).normalization
+    return float(n["scale"]), np.asarray(n["center"], np.float64)
+
+
+def test_fit_surface_and_extract_mesh_recover_the_sphere(sphere_ws):
+    torch.set_num_threads(1)
+    art = fit_surface.run(sphere_ws, {"iters": 150, "batch_rays": 256, "val_every": 75, "test_views": 8,
+                                      "overrides": TINY, "progress": False})
+    m = art.metrics
+    assert m["iters"] == 150 and m["wall_s"] > 0 and m["test_views"] == 8
+    assert m["test_psnr"] > 20.0 and 0.5 < m["test_ssim"] <= 1.0
+    for rel in ("model.pt", "checkpoint.pt", "curve.png", "val/step_000150.png", "config.json", "test/metrics.json"):
+        assert (art.path / rel).is_file(), rel
+    assert len(list((art.path / "test").glob("*.exr"))) == 8 == len(list((art.path / "test").glob("*.png")))
+    scale, center = _norm(sphere_ws)
+    c_n, r_n = (0 - center) * scale, scene.RADIUS * scale           # the true sphere, normalized frame
+    sdf = load_surface_sdf(art.path)
+    d = torch.nn.functional.normalize(torch.randn(2000, 3, generator=torch.Generator().manual_seed(0)), dim=-1)
+    err = sdf(torch.from_numpy(c_n).float() + r_n * d).abs()
+    # a pixel spans ~0.16 r in these 24 px views; after 150 steps s is ~50 and NeuS' finite-s bias
+    # still holds the zero level ~0.07 r inside (measured); 0.1 r = 0.6 px
+    assert float(err.mean()) < 0.1 * r_n
+    again = fit_surface.run(sphere_ws, {"iters": 150, "batch_rays": 256, "val_every": 75, "test_views": 8,
+                                        "overrides": TINY, "progress": False})
+    assert again.path == art.path                                  # cache hit
+
+    mesh_art = extract_mesh.run(sphere_ws, {"resolution": 48, "grid_resolution": 24, "original_units": True})
+    mm = mesh_art.metrics
+    assert mm["vertices"] > 100 and mm["chamfer_l1"] is None      # no GT mesh in this dataset
+    import trimesh
+    mesh = trimesh.load(mesh_art.path / "mesh.ply", force="mesh")
+    r = np.linalg.norm(mesh.vertices - c_n, axis=1)
+    assert np.median(np.abs(r - r_n)) < 0.1 * r_n                 # floaters aside
+    orig = trimesh.load(mesh_art.path / "mesh_original.ply", force="mesh")
+    assert np.median(np.abs(np.linalg.norm(orig.vertices, axis=1) - scene.RADIUS)) < 0.1 * scene.RADIUS
+    grid = GridSDF(np.load(mesh_art.path / "sdf_grid.npy"), bound=1.0)
+    x = torch.from_numpy(c_n).float() + 0.9 * r_n * d[:200]
+    assert torch.allclose(grid(x), sdf(x), atol=0.1 * r_n)
+    assert (mesh_art.path / "turntable.png").is_file()
+
+
+def test_stage_resume_after_a_pause_matches_an_uninterrupted_run(sphere_ws, tmp_path):
+    torch.set_num_threads(1)
+    p = {"iters": 8, "batch_rays": 64, "val_every": 0, "test_views": 1, "seed": 3, "overrides": TINY,
+         "progress": False}
+    with pytest.raises(LtraceError, match="paused after step 3 of 8"):
+        fit_surface.run(sphere_ws, {**p, "stop_after": 3})
+    assert fit_surface.run is not None and not sphere_ws.versions("surface") or all(
+        a.params["seed"] != 3 for a in sphere_ws.versions("surface"))    # nothing committed
+    resumed = fit_surface.run(sphere_ws, {**p, "resume": True})
+    fresh = fit_surface.run(sphere_ws, {**p, "force": True})
+    a = torch.load(resumed.path / "model.pt", weights_only=False)["field"]
+    b = torch.load(fresh.path / "model.pt", weights_only=False)["field"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert resumed.metrics["iters"] == fresh.metrics["iters"] == 8
+
+
+def test_paper_preset_runs_end_to_end_on_a_tiny_scene(sphere_ws):
+    torch.set_num_threads(2)
+    art = fit_surface.run(sphere_ws, {"preset": "paper", "iters": 2, "batch_rays": 16, "val_every": 0,
+                                      "test_views": 1, "progress": False,
+                                      "overrides": {"render.n_samples": 16, "render.n_importance": 16}})
+    cfg = json.loads((art.path / "config.json").read_text())
+    assert cfg["field"]["kind"] == "mlp" and cfg["field"]["mlp_width"] == 256 and cfg["field"]["mlp_layers"] == 8
+    assert art.metrics["iters"] == 2 and art.metrics["test_psnr"] is not None
+    mesh_art = extract_mesh.run(sphere_ws, {"resolution": 16, "grid_resolution": 8, "colors": False,
+                                            "from": art.ref})
+    assert mesh_art.metrics["faces"] > 0
+
+
+def test_bad_parameters_are_one_line_errors(sphere_ws):
+    with pytest.raises(LtraceError, match="unknown preset"):
+        fit_surface.run(sphere_ws, {"preset": "turbo"})
+    with pytest.raises(LtraceError, match="unknown override"):
+        fit_surface.run(sphere_ws, {"overrides": {"field.nope": 1}, "iters": 1})
+    with pytest.raises(LtraceError, match="ply, obj or glb"):
+        extract_mesh.run(sphere_ws, {"format": "stl"})
