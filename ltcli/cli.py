@@ -117,22 +117,26 @@ def bench_ingest_cmd(
     from ltcli.workspace import Workspace
 
     root = data or Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
-    table = Table(title="ltrace bench ingest (wall and process CPU seconds; target < 30 s wall)")
-    for col in ("dataset", "views", "size", "wall s", "cpu s", "views/s", "images s", "normalize s"):
+    table = Table(title="ltrace bench ingest (target < 30 s wall)")
+    for col in ("dataset", "views", "size", "wall s", "cpu s", "img s", "norm s", "load"):
         table.add_column(col, justify="right")
-    for name in ("nerf_synthetic_lego_400", "instant_ngp_fox", "dtu_scan24_neus"):
+    sets = {"lego-400": "nerf_synthetic_lego_400", "fox": "instant_ngp_fox", "dtu-scan24": "dtu_scan24_neus"}
+    for label, name in sets.items():
         src = root / "multiview" / name
         if not src.is_dir():
-            table.add_row(name, "absent", "", "", "", "", "", "")
+            table.add_row(label, "absent", "", "", "", "", "", "")
             continue
+        load = os.getloadavg()[0]
         with tempfile.TemporaryDirectory(prefix="ltrace-bench-") as tmp:
             w0, c0 = time.perf_counter(), time.process_time()
             art = ingest.run(Workspace(Path(tmp)), {"path": str(src), "force": True})
             wall, cpu = time.perf_counter() - w0, time.process_time() - c0
         m, t = art.metrics, art.manifest["timings"]
-        table.add_row(name, str(m["views"]), f"{m['width']}x{m['height']}", f"{wall:.1f}", f"{cpu:.1f}",
-                      f"{m['views'] / wall:.1f}", f"{t.get('images', 0):.1f}", f"{t.get('normalize', 0):.1f}")
-    Console().print(table)
+        table.add_row(label, str(m["views"]), f"{m['width']}x{m['height']}", f"{wall:.1f}", f"{cpu:.1f}",
+                      f"{t.get('images', 0):.1f}", f"{t.get('normalize', 0):.1f}", f"{load:.1f}")
+    Console(width=100).print(table)
+    typer.echo(f"cpu s: process CPU time (both threads); load: 1-min load average at the start, "
+               f"on {os.cpu_count()} cores (wall grows with other work on the machine)")
 
 
 # ---------------------------------------------------------------------------- fit-surface

@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -153,6 +155,7 @@ def _normalization(scene: SourceScene, cams: list[Camera], masks: list[np.ndarra
 
 
 def _progress() -> Progress:
+    """A rich progress bar: description, bar, done/total, elapsed."""
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
 
 
@@ -176,7 +179,9 @@ def run(ws: Workspace, params: dict) -> Artifact:
     return run.artifact
 
 
-def _write_payload(out: Path, scene: SourceScene, p: dict, metrics: dict, timer) -> None:
+def _write_payload(out: Path, scene: SourceScene, p: dict, metrics: dict,
+                   timer: Callable[[str], AbstractContextManager[None]]) -> None:
+    """Decode, normalize and write every payload file of the dataset artifact into ``out``."""
     views = _subset(scene.views, p["max_views"])
     ds = p["downscale"]
     bg = np.asarray(BACKGROUNDS[p["background"]], np.float32)

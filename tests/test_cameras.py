@@ -121,6 +121,7 @@ def test_from_projection_shifts_pixel_centres_by_half():
     hom = P @ np.append(pt[0], 1.0)
     uv, _ = cam.project(pt)
     np.testing.assert_allclose(uv[0], hom[:2] / hom[2] + 0.5, atol=1e-10)
+    np.testing.assert_allclose(cam.K, K + np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]]), atol=1e-10)
 
 
 @pytest.mark.parametrize("bad, msg", [

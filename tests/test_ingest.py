@@ -186,3 +186,11 @@ def test_cli_ingest_end_to_end_and_one_line_errors(tmp_path):
     assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0
     assert bad.stderr.startswith("error: dataset folder") and "is empty" in bad.stderr
     assert _no_artifact(tmp_path / "w2")
+    png = src / "train" / "r_1.png"
+    png.write_bytes(png.read_bytes()[:60])
+    trunc = _cli(["ingest", str(src), "--force"], tmp_path)
+    # libpng itself may print a "libpng error:" line to fd 2 first; ltrace's own message is one line
+    ours = [ln for ln in trunc.stderr.splitlines() if not ln.startswith("libpng")]
+    assert trunc.returncode == 2 and len(ours) == 1 and ours[0].startswith("error: cannot read image")
+    assert "Traceback" not in trunc.stderr
+    assert sorted(p.name for p in (ws / "dataset").iterdir() if not p.name.startswith(".lock")) == ["v001"]
