@@ -182,7 +182,7 @@ def relight_cmd(
     olat_intensity: float = typer.Option(200.0, "--olat-intensity", help="Radiance of an OLAT texel."),
     res: Optional[int] = typer.Option(None, "--res", help="Longest image side in pixels (integer downscale of the views)."),
     lights: Optional[str] = typer.Option(None, "--lights", help="Light grid HxW for the probes (default: the factors' grid)."),
-    method: str = typer.Option("ltrace", "--method", help="Shadow rays: ltrace (L-Tracing)."),
+    method: str = typer.Option("ltrace", "--method", help="Shadow rays: ltrace (L-Tracing), mesh (Embree on the extracted mesh) or volume (NeuS integration)."),
     iters: int = typer.Option(20, "--iters", help="L-Tracing steps per shadow ray."),
     from_: Optional[str] = typer.Option(None, "--from", help="Factors version, e.g. factors/v002 (default: newest current)."),
     force: bool = ForceOpt,

@@ -1,9 +1,10 @@
 """``ltrace relight``: factors (+ its surface and dataset) + HDR probes -> a ``relight`` artifact.
 
 Work, per view of the requested split: sphere-trace the camera rays into the fitted surface
-(``ltcli.relight.views.view_hits``), trace L-Tracing shadow rays from the hits to every texel of
-the light grid (on the SDF grid of a current mesh artifact of the same surface when there is
-one, the fast Numba path; else on the neural SDF), evaluate the factors (albedo, specular BRDF)
+(``ltcli.relight.views.view_hits``), trace shadow rays from the hits to every texel of the light
+grid (``--method ltrace``: L-Tracing, on the SDF grid of a current mesh artifact of the same
+surface when there is one, the fast Numba path, else on the neural SDF; ``mesh``: Embree on that
+mesh artifact's mesh; ``volume``: NeuS volume integration on the neural SDF), evaluate the factors (albedo, specular BRDF)
 at the hits and shade under the learned light, every probe and every OLAT texel at once
 (``ltcli.relight.render``: the BRDF is evaluated once per view for all lights).
 
@@ -30,6 +31,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import trimesh
 
 from ltcli.dataset import Dataset
 from ltcli.errors import LtraceError
@@ -38,17 +40,19 @@ from ltcli.lights import LightGrid
 from ltcli.relight.exposure import RULES, exposure_scales
 from ltcli.relight.job import RelightJob, run_job
 from ltcli.relight.probe import PreparedProbe, olat_light, parse_texels, prepare_probe, resolve_probe
-from ltcli.relight.views import factorizer_material, ltrace_visibility
+from ltcli.relight.views import (VisibilityFn, factorizer_material, ltrace_visibility, mesh_visibility_fn,
+                                 volume_visibility_fn)
 from ltcli.sdf.base import SDF
 from ltcli.sdf.grid import GridSDF
 from ltcli.sdf.neural import load_surface_sdf
 from ltcli.tracing.params import LTraceParams
+from ltcli.tracing.volume import VolumeParams
 from ltcli.workspace import Artifact, Workspace, sha256_file
 
 DEFAULTS: dict[str, Any] = {"probes": [], "rotate": 0.0, "exposure": "none", "views": "test", "olat": [],
                             "olat_intensity": 200.0, "res": None, "lights": None, "method": "ltrace",
                             "iters": 20, "filter": "sphere"}
-METHODS = ("ltrace",)          # mesh / volume visibility: when ltcli.tracing provides them
+METHODS = ("ltrace", "mesh", "volume")
 
 
 def _params(params: dict) -> dict:
@@ -61,7 +65,7 @@ def _params(params: dict) -> dict:
     if p["exposure"] not in RULES:
         raise LtraceError(f"--exposure must be one of {', '.join(RULES)}; got {p['exposure']!r}")
     if p["method"] not in METHODS:
-        raise LtraceError(f"--method {p['method']}: only {', '.join(METHODS)} visibility is available for relighting")
+        raise LtraceError(f"--method must be one of {', '.join(METHODS)}; got {p['method']!r}")
     if p["views"] not in ("train", "val", "test"):
         raise LtraceError(f"--views must be train, val or test; got {p['views']!r}")
     if p["res"] is not None and int(p["res"]) < 8:
@@ -112,16 +116,31 @@ def _load_surface(surface: Artifact) -> SDF:
     return load_surface_sdf(surface.path)
 
 
-def _shadow_sdf(ws: Workspace, surface: Artifact, hits_sdf: SDF) -> tuple[SDF, str]:
-    """The SDF shadow rays march: a current mesh artifact's grid of this surface, else the surface."""
+def _current_mesh(ws: Workspace, surface: Artifact) -> Artifact | None:
+    """The newest current mesh artifact made from ``surface``."""
     for mesh in reversed(ws.versions("mesh")):
-        if mesh.inputs.get("surface", {}).get("ref") == surface.ref and ws.state(mesh) == "current" \
-                and (mesh.path / "sdf_grid.npy").is_file():
-            meta = json.loads(mesh.file("sdf_grid.json").read_text())
-            values = np.load(mesh.file("sdf_grid.npy"), mmap_mode="r")
-            return GridSDF(np.ascontiguousarray(values), bound=float(meta["bound"]),
-                           lipschitz=float(meta.get("lipschitz", 1.0))), f"grid:{mesh.ref}"
-    return hits_sdf, "neural"
+        if mesh.inputs.get("surface", {}).get("ref") == surface.ref and ws.state(mesh) == "current":
+            return mesh
+    return None
+
+
+def _visibility(ws: Workspace, surface: Artifact, hits_sdf: SDF, method: str, iters: int) -> tuple[VisibilityFn, str]:
+    """The shadow-ray method and what it traces: L-Tracing on the mesh artifact's SDF grid when
+    there is one (else the neural SDF), Embree on the extracted mesh, or volume integration."""
+    mesh = _current_mesh(ws, surface)
+    if method == "volume":
+        return volume_visibility_fn(hits_sdf, VolumeParams()), "volume:neural"
+    if method == "mesh":
+        if mesh is None:
+            raise LtraceError(f"--method mesh needs a current mesh artifact of {surface.ref} (run 'ltrace extract-mesh')")
+        rel = f"mesh.{mesh.params['format']}"
+        return mesh_visibility_fn(trimesh.load(mesh.file(rel), force="mesh")), f"mesh:{mesh.ref}"
+    if mesh is not None and (mesh.path / "sdf_grid.npy").is_file():
+        meta = json.loads(mesh.file("sdf_grid.json").read_text())
+        grid = GridSDF(np.ascontiguousarray(np.load(mesh.file("sdf_grid.npy"))), bound=float(meta["bound"]),
+                       lipschitz=float(meta.get("lipschitz", 1.0)))
+        return ltrace_visibility(grid, LTraceParams(iters=iters)), f"ltrace:grid:{mesh.ref}"
+    return ltrace_visibility(hits_sdf, LTraceParams(iters=iters)), "ltrace:neural"
 
 
 def run(ws: Workspace, params: dict) -> Artifact:
@@ -151,18 +170,18 @@ def run(ws: Workspace, params: dict) -> Artifact:
     for k in p["olat"]:
         olat_light(grid, k)                              # range check before anything is written
     hits_sdf = _load_surface(surface)
-    shadow_sdf, shadow_what = _shadow_sdf(ws, surface, hits_sdf)
+    vis_fn, vis_what = _visibility(ws, surface, hits_sdf, p["method"], p["iters"])
     sources = {"probes": {q.path.as_posix(): sha256_file(q.path) for q in prepared}}
     inputs = {"factors": factors, "surface": surface, "dataset": dataset}
     with ws.open_run("relight", p, inputs=inputs, sources=sources, force=force) as run:
         if run.cached is not None:
             return run.cached
         job = RelightJob(views=[(v.name, v.camera) for v in views], hits_sdf=hits_sdf,
-                         visibility=ltrace_visibility(shadow_sdf, LTraceParams(iters=p["iters"])),
+                         visibility=vis_fn,
                          material=factorizer_material(model), learned=learned, train_grid=train_grid, grid=grid,
                          probes=prepared, scales=scales, olat=p["olat"], olat_intensity=p["olat_intensity"],
                          res=p["res"], background=ds.background)
         run.metrics.update(run_job(job, run.dir, run.timer))
-        run.metrics["visibility_sdf"] = shadow_what
+        run.metrics["visibility_sdf"] = vis_what
     assert run.artifact is not None
     return run.artifact

@@ -2,13 +2,16 @@
 
 import numpy as np
 import pytest
+import trimesh
 
 from ltcli.cameras import Camera
 from ltcli.lights import LightGrid
 from ltcli.relight.probe import olat_light
-from ltcli.relight.views import constant_material, ltrace_visibility, render_view, view_hits
+from ltcli.relight.views import (constant_material, ltrace_visibility, mesh_visibility_fn, render_view, view_hits,
+                                 volume_visibility_fn)
 from ltcli.sdf.analytic import Box, Sphere, Union
 from ltcli.tracing.params import LTraceParams
+from ltcli.tracing.volume import VolumeParams
 
 
 def _camera(eye, res=40, fov_deg=40.0) -> Camera:
@@ -54,17 +57,31 @@ def test_lambertian_sphere_with_ltracing_under_constant_light_renders_rho_L():
     assert np.quantile(out.mean_visibility[out.mask], 0.02) > 0.95
 
 
-def test_sphere_over_floor_casts_its_shadow_under_a_zenith_olat():
+def _visibility(method, sdf):
+    if method == "ltrace":
+        return ltrace_visibility(sdf, LTraceParams())
+    if method == "volume":
+        return volume_visibility_fn(sdf, VolumeParams())
+    floor = trimesh.creation.box(extents=(1.4, 1.4, 0.1))
+    floor.apply_translation((0.0, 0.0, -0.05))
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.25)
+    ball.apply_translation((0.0, 0.0, 0.35))
+    return mesh_visibility_fn(trimesh.util.concatenate([floor, ball]))
+
+
+@pytest.mark.parametrize("method, tol", [("ltrace", 1e-5), ("mesh", 1e-5), ("volume", 0.05)])
+def test_sphere_over_floor_casts_its_shadow_under_a_zenith_olat(method, tol):
     # A sphere above a floor slab, lit by one texel near the zenith: the floor right below the
-    # sphere is in shadow (black), floor far from it renders rho/pi * I * cos * dOmega.
+    # sphere is in shadow (black), floor far from it renders rho/pi * I * cos * dOmega. Volume
+    # integration gives a continuous V (NeuS weights at s = 100), hence its tolerance.
     floor = Box(center=(0.0, 0.0, -0.05), half=(0.7, 0.7, 0.05))
     sdf = Union(floor, Sphere(center=(0.0, 0.0, 0.35), radius=0.25))
     grid = LightGrid(8, 16)
     k = 0 * grid.w + 3                                        # top row: 11 deg from +Z
     light = olat_light(grid, k, 10.0)
     hits = view_hits(sdf, _camera([1.6, 0.4, 1.4], res=32, fov_deg=45.0))
-    out = render_view(hits, constant_material([0.5, 0.5, 0.5]), [light], grid,
-                      ltrace_visibility(sdf, LTraceParams()), np.zeros(3), chunk=300)
+    out = render_view(hits, constant_material([0.5, 0.5, 0.5]), [light], grid, _visibility(method, sdf),
+                      np.zeros(3), chunk=300)
     img = out.images[0][..., 0].ravel()[hits.pixel]
     on_floor = (np.abs(hits.points[:, 2]) < 1e-3) & (hits.normals[:, 2] > 0.99)     # top face only
     rxy = np.linalg.norm(hits.points[:, :2], axis=1)
@@ -72,5 +89,5 @@ def test_sphere_over_floor_casts_its_shadow_under_a_zenith_olat():
     under = on_floor & (rxy < 0.12)
     far = on_floor & (rxy > 0.42)
     assert under.sum() > 3 and far.sum() > 30
-    assert np.all(img[under] == 0.0)
-    np.testing.assert_allclose(img[far], lit, rtol=1e-5)
+    assert np.all(img[under] <= tol * lit)
+    np.testing.assert_allclose(img[far], lit, rtol=tol)

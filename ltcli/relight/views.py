@@ -13,15 +13,18 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+import trimesh
 
 from ltcli.cameras import Camera
 from ltcli.lights import LightGrid
-from ltcli.neus.hitpoints import sphere_trace
 from ltcli.rays import camera_rays
 from ltcli.relight.render import SpecularFn, relight_points
 from ltcli.sdf.base import SDF
+from ltcli.tracing.camera import trace_surface
 from ltcli.tracing.ltrace import trace_visibility
+from ltcli.tracing.mesh import MeshCaster, mesh_visibility
 from ltcli.tracing.params import LTraceParams
+from ltcli.tracing.volume import VolumeParams, volume_visibility
 
 #: points (P, 3) -> (albedo (P, 3) linear in [0, 1], f_spec at pairs or None for a matte surface)
 Material = Callable[[torch.Tensor], tuple[torch.Tensor, SpecularFn | None]]
@@ -50,41 +53,13 @@ class ViewHits:
         return m.reshape(self.height, self.width)
 
 
-class _TracedSDF:
-    """The one method ``ltcli.neus.hitpoints.sphere_trace`` calls on a field (``sdf``), for any SDF."""
-
-    def __init__(self, sdf: SDF) -> None:
-        self._sdf = sdf
-
-    def sdf(self, x: torch.Tensor) -> torch.Tensor:
-        return self._sdf(x)
-
-
-def view_hits(sdf: SDF, cam: Camera, *, radius: float = 1.0, max_steps: int = 256, eps: float = 1e-4,
-              chunk: int = 1 << 16) -> ViewHits:
-    """Sphere-trace every pixel centre of ``cam`` into ``sdf`` (steps scaled by 0.9 / lipschitz so a
-    field steeper than a distance never overshoots) and return the hits with their SDF normals."""
+def view_hits(sdf: SDF, cam: Camera, *, radius: float = 1.0, max_steps: int = 256, eps: float = 1e-4) -> ViewHits:
+    """First surface hit of every pixel centre's ray (``ltcli.tracing.camera.trace_surface``:
+    sphere tracing refined on a sign-change bracket) with its SDF normal."""
     o, d = camera_rays(cam)
-    pix, pts, nrm, vdir = [], [], [], []
-    tracer = _TracedSDF(sdf)
-    for s in range(0, o.shape[0], chunk):
-        ot, dt = torch.from_numpy(o[s:s + chunk].copy()), torch.from_numpy(d[s:s + chunk].copy())
-        hit, t = sphere_trace(tracer, ot, dt, radius=radius, max_steps=max_steps, eps=eps,  # type: ignore[arg-type]
-                              step_scale=0.9 / max(float(sdf.lipschitz), 1.0))
-        idx = hit.nonzero().squeeze(-1)
-        if idx.numel() == 0:
-            continue
-        p = ot[idx] + dt[idx] * t[idx, None]
-        pix.append(idx.numpy() + s)
-        pts.append(p.numpy())
-        nrm.append(sdf.normal(p).numpy())
-        vdir.append(-dt[idx].numpy())
-    if not pix:
-        empty = np.zeros((0, 3), np.float32)
-        return ViewHits(cam.height, cam.width, np.zeros(0, np.int64), empty, empty, empty)
-    return ViewHits(cam.height, cam.width, np.concatenate(pix).astype(np.int64),
-                    np.concatenate(pts).astype(np.float32), np.concatenate(nrm).astype(np.float32),
-                    np.concatenate(vdir).astype(np.float32))
+    hit, _, pts, nrm = trace_surface(sdf, o, d, sphere_radius=radius, iters=max_steps, eps=eps)
+    idx = np.flatnonzero(hit)
+    return ViewHits(cam.height, cam.width, idx.astype(np.int64), pts[idx], nrm[idx], -d[idx].astype(np.float32))
 
 
 def ltrace_visibility(sdf: SDF, params: LTraceParams, backend: str = "auto") -> VisibilityFn:
@@ -92,6 +67,25 @@ def ltrace_visibility(sdf: SDF, params: LTraceParams, backend: str = "auto") -> 
 
     def fn(points: np.ndarray, normals: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         return trace_visibility(sdf, points, normals, dirs, params, backend=backend).vis.astype(np.float32)
+
+    return fn
+
+
+def mesh_visibility_fn(mesh: trimesh.Trimesh) -> VisibilityFn:
+    """Exact ray casting against ``mesh`` (Embree, ``ltcli.tracing.mesh``) as a VisibilityFn."""
+    caster = MeshCaster(mesh)
+
+    def fn(points: np.ndarray, normals: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        return mesh_visibility(caster, points, normals, dirs).vis.astype(np.float32)
+
+    return fn
+
+
+def volume_visibility_fn(sdf: SDF, params: VolumeParams) -> VisibilityFn:
+    """NeuS volume integration along the shadow rays (``ltcli.tracing.volume``), V in [0, 1]."""
+
+    def fn(points: np.ndarray, normals: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        return volume_visibility(sdf, points, normals, dirs, params)
 
     return fn
 
