@@ -85,7 +85,7 @@ def test_dtu_decomposition_reproduces_world_mat_and_masks_fit_scale_mat_sphere()
         assert sub.any() and _ray_distance_to_origin(norm.camera(v.camera), sub).max() < 1.0
 
 
-def test_fox_undistortion_round_trip_and_camera_sphere():
+def test_fox_undistortion_round_trip_and_unit_sphere_placement():
     src = read_source(_need("instant_ngp_fox"))
     assert src.format == "ngp" and len(src.views) == 67
     cam = src.views[0].camera
@@ -103,3 +103,42 @@ def test_fox_undistortion_round_trip_and_camera_sphere():
         assert np.linalg.norm(c.center) > 1.0        # every camera outside the unit sphere
         uv, z = c.project(np.zeros((1, 3)))          # and looking at its centre
         assert z[0] > 0 and 0 <= uv[0, 0] <= c.width and 0 <= uv[0, 1] <= c.height
+
+
+def _orb(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """ORB keypoints (N,2) as full-resolution (u, v) pixel coordinates and descriptors, found on
+    the grey image averaged over 2x2 blocks."""
+    from skimage.feature import ORB
+
+    grey = read_image(path)[..., :3].mean(-1)
+    grey = grey[: grey.shape[0] // 2 * 2, : grey.shape[1] // 2 * 2].reshape(grey.shape[0] // 2, 2, grey.shape[1] // 2, 2).mean((1, 3))
+    orb = ORB(n_keypoints=800, fast_threshold=0.05)
+    orb.detect_and_extract(grey)
+    return orb.keypoints[:, ::-1] * 2.0 + 1.0, orb.descriptors   # block (r, c) centre -> (u, v)
+
+
+@pytest.mark.parametrize("pair", [(0, 3), (20, 23)])
+def test_fox_cameras_agree_with_matched_image_features(pair):
+    """Independent truth: the photographs. Features matched between two views, triangulated
+    with the cameras (rays undistorted), reproject onto both views within a pixel."""
+    from skimage.feature import match_descriptors
+
+    src = read_source(_need("instant_ngp_fox"))
+    a, b = (src.views[i] for i in pair)
+    (ka, fa), (kb, fb) = _orb(a.image), _orb(b.image)
+    m = match_descriptors(fa, fb, cross_check=True, max_ratio=0.8)
+    assert len(m) > 50
+    pa, pb = ka[m[:, 0]], kb[m[:, 1]]
+    oa, da = camera_rays(a.camera, pa, dtype=np.float64)
+    ob, db = camera_rays(b.camera, pb, dtype=np.float64)
+    w = oa - ob
+    aa, ab, bb = (da * da).sum(1), (da * db).sum(1), (db * db).sum(1)
+    d, e = (da * w).sum(1), (db * w).sum(1)
+    den = aa * bb - ab * ab
+    s, t = (ab * e - bb * d) / den, (aa * e - ab * d) / den
+    X = 0.5 * (oa + s[:, None] * da + ob + t[:, None] * db)        # midpoint of closest approach
+    err = np.maximum(np.linalg.norm(a.camera.project(X)[0] - pa, axis=1),
+                     np.linalg.norm(b.camera.project(X)[0] - pb, axis=1))
+    err = np.where(np.isfinite(err), err, np.inf)
+    assert np.mean((s > 0) & (t > 0)) > 0.95                       # in front of both cameras
+    assert np.median(err) < 1.0 and np.mean(err < 2.0) > 0.9
