@@ -84,9 +84,11 @@ class Dataset:
         try:
             records = json.loads(self.artifact.file("views.json").read_text())
             self.normalization: dict = json.loads(self.artifact.file("normalization.json").read_text())
+            self.views = [View(r["name"], r["split"], Camera.from_dict(r["camera"]), self.root, r) for r in records]
         except json.JSONDecodeError as exc:
             raise LtraceError(f"{self.artifact.ref}: unreadable views.json/normalization.json ({exc.msg})") from None
-        self.views = [View(r["name"], r["split"], Camera.from_dict(r["camera"]), self.root, r) for r in records]
+        except (KeyError, TypeError) as exc:
+            raise LtraceError(f"{self.artifact.ref}: views.json record lacks {exc}") from None
 
     @staticmethod
     def from_workspace(ws: "Workspace", spec: str | None = None) -> "Dataset":

@@ -76,11 +76,13 @@ def test_cache_hit_force_and_changed_params(tmp_path):
     ws = Workspace(tmp_path / "ws")
     a = ingest.run(ws, {"path": str(src)})
     assert ingest.run(ws, {"path": str(src)}).version == a.version           # cache hit
+    assert Dataset.from_workspace(ws).artifact.version == a.version
     assert ingest.run(ws, {"path": str(src), "force": True}).version == "v002"
     assert ingest.run(ws, {"path": str(src), "max_views": 2}).metrics["views"] == 2
     (src / "train" / "r_0.png").touch()                                        # changed source: re-ingest
     os.utime(src / "train" / "r_0.png", (1, 1))
     assert ingest.run(ws, {"path": str(src)}).version == "v004"
+    assert Dataset.from_workspace(ws, "dataset/v003").metrics["views"] == 2
 
 
 def test_nerfactor_ingest_moves_ground_truth_into_the_normalized_frame(tmp_path):
