@@ -87,14 +87,14 @@ def trace_visibility(sdf: SDF, points: np.ndarray, normals: np.ndarray, dirs: np
         dirs_t = torch.as_tensor(dirs, device=dev)
     for s in range(0, n_pts, step_pts):
         sl = slice(s, min(s + step_pts, n_pts))
-        fx = _sdf_at(sdf, points[sl]) if params.rule == "converge" else None
-        pairs = make_pairs(points[sl], normals[sl], dirs, params, fx)
+        fx = _sdf_at(sdf, points[sl]) if params.rule == "converge" else np.zeros(sl.stop - sl.start, np.float32)
         if be == "numba":
-            st, ns = march_numba(sdf, points[sl], dirs, pairs, params)  # type: ignore[arg-type]
+            status[sl], steps[sl] = march_numba(sdf, points[sl], normals[sl], dirs, fx, params)  # type: ignore[arg-type]
         else:
+            pairs = make_pairs(points[sl], normals[sl], dirs, params, fx)
             st, ns = march_torch(sdf, torch.as_tensor(points[sl], device=dev), dirs_t, pairs, params)
-        status[sl][pairs.pi, pairs.li] = st
-        steps[sl][pairs.pi, pairs.li] = ns
+            status[sl][pairs.pi, pairs.li] = st
+            steps[sl][pairs.pi, pairs.li] = ns
         if progress is not None:
             progress(sl.stop - sl.start)
     vis[:] = visible_from_status(status)

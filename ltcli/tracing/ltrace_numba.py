@@ -16,7 +16,6 @@ import numpy as np
 from numba import njit, prange
 
 from ltcli.sdf.grid import GridSDF
-from ltcli.tracing.pairs import RayPairs
 from ltcli.tracing.params import LTraceParams
 
 LANES = 8
@@ -63,14 +62,48 @@ def _lookup(g, bound, scale, rm1, px, py, pz):
     return f
 
 
+@njit(inline="always", cache=True)
+def _setup(pts, nrm, dirs, fx, p, q, start, r2, adaptive, iters, cap, radius):
+    """Per-ray setup of pair (p, q), as ``ltcli.tracing.pairs.make_pairs`` (float64, same order).
+
+    Returns (cos, r0, slack, budget); cos <= 0 means back-facing (not traced)."""
+    c = (np.float64(nrm[p, 0]) * np.float64(dirs[q, 0]) + np.float64(nrm[p, 1]) * np.float64(dirs[q, 1])
+         + np.float64(nrm[p, 2]) * np.float64(dirs[q, 2]))
+    if c <= 0.0:
+        return c, _F0, _F0, 0
+    if start > 0.0:
+        t0 = start
+    else:
+        x0, x1, x2 = np.float64(pts[p, 0]), np.float64(pts[p, 1]), np.float64(pts[p, 2])
+        b = x0 * np.float64(dirs[q, 0]) + x1 * np.float64(dirs[q, 1]) + x2 * np.float64(dirs[q, 2])
+        cc = x0 * x0 + x1 * x1 + x2 * x2 - r2
+        disc = max(b * b - cc, 0.0)
+        t0 = max(-b + math.sqrt(disc), 0.0)
+    budget = iters
+    if adaptive > 0.0:
+        s = min(c, 1.0)
+        ratio = math.log(max(adaptive, 1e-300) / max(t0, 1e-300))
+        if ratio >= 0.0:
+            nb = 0.0
+        elif s >= 1.0:
+            nb = 1.0
+        else:
+            nb = math.ceil(ratio / math.log1p(-s))
+        nb = min(nb + 1.0, np.float64(cap))
+        budget = max(iters, int(nb))
+    slack = min(max(-fx[p], _F0), radius)
+    return c, np.float32(t0), slack, budget
+
+
 @njit(parallel=True, cache=True)
-def _march_kernel(g, bound, scale, rm1, pts, dirs, pi, li, r0, cos, budget, slack, converge, eps, offset, lip,
-                  relax, radius, omd, status, steps):
-    m = pi.shape[0]
-    nblk = (m + BLOCK - 1) // BLOCK
+def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, adaptive, iters, cap, converge, eps,
+                  offset, lip, relax, radius, omd, status, steps):
+    n_p, n_l = status.shape
+    pts_per_block = max(1, BLOCK // n_l)
+    nblk = (n_p + pts_per_block - 1) // pts_per_block
     for b in prange(nblk):
-        k1 = min((b + 1) * BLOCK, m)
-        nxt = b * BLOCK
+        k1 = min((b + 1) * pts_per_block, n_p) * n_l
+        nxt = b * pts_per_block * n_l
         lk = np.zeros(LANES, np.int64)
         act = np.zeros(LANES, np.bool_)
         px0 = np.zeros(LANES, np.float32)
@@ -85,25 +118,34 @@ def _march_kernel(g, bound, scale, rm1, pts, dirs, pi, li, r0, cos, budget, slac
         sp = np.zeros(LANES, np.float32)
         fl = np.zeros(LANES, np.float32)
         rl = np.zeros(LANES, np.float32)
+        cs = np.zeros(LANES, np.float32)
+        sl = np.zeros(LANES, np.float32)
+        bud = np.zeros(LANES, np.int32)
         ns = np.zeros(LANES, np.int32)
         nact = 0
-        for j in range(LANES):
-            if nxt < k1:
+        for j in range(LANES):  # fill the lanes with the first front-facing pairs
+            while nxt < k1:
                 k = nxt
                 nxt += 1
-                lk[j] = k
-                act[j] = True
-                nact += 1
-                p, q = pi[k], li[k]
-                px0[j], py0[j], pz0[j] = pts[p, 0], pts[p, 1], pts[p, 2]
-                wx[j], wy[j], wz[j] = dirs[q, 0], dirs[q, 1], dirs[q, 2]
-                rr[j] = r0[k]
-                rl[j] = r0[k]
-                wr[j] = relax
-                fp[j] = _F0
-                sp[j] = _F0
-                fl[j] = _F0
-                ns[j] = 0
+                p, q = k // n_l, k % n_l
+                c, t0, slk, bg = _setup(pts, nrm, dirs, fx, p, q, start, r2, adaptive, iters, cap, radius)
+                if c > 0.0:
+                    lk[j] = k
+                    act[j] = True
+                    nact += 1
+                    px0[j], py0[j], pz0[j] = pts[p, 0], pts[p, 1], pts[p, 2]
+                    wx[j], wy[j], wz[j] = dirs[q, 0], dirs[q, 1], dirs[q, 2]
+                    rr[j] = t0
+                    rl[j] = t0
+                    cs[j] = np.float32(c)
+                    sl[j] = slk
+                    bud[j] = bg
+                    wr[j] = relax
+                    fp[j] = _F0
+                    sp[j] = _F0
+                    fl[j] = _F0
+                    ns[j] = 0
+                    break
         while nact > 0:
             for j in range(LANES):
                 if not act[j]:
@@ -121,7 +163,7 @@ def _march_kernel(g, bound, scale, rm1, pts, dirs, pi, li, r0, cos, budget, slac
                     wr[j] = _F1
                 else:
                     if converge and f < eps:
-                        st = 2 if (r <= radius or f >= (omd * r) * cos[k] - slack[k]) else 3
+                        st = 2 if (r <= radius or f >= (omd * r) * cs[j] - sl[j]) else 3
                     elif r - f <= offset:
                         st = 1
                     step = w * f
@@ -130,48 +172,58 @@ def _march_kernel(g, bound, scale, rm1, pts, dirs, pi, li, r0, cos, budget, slac
                 rr[j] = r - step
                 fp[j] = f
                 sp[j] = step
-                if st == 0 and ns[j] >= budget[k]:
-                    if converge and fl[j] >= (omd * rl[j]) * cos[k] - slack[k]:
+                if st == 0 and ns[j] >= bud[j]:
+                    if converge and fl[j] >= (omd * rl[j]) * cs[j] - sl[j]:
                         st = 4
                     else:
                         st = 5
                 if st != 0:
-                    status[k] = st
-                    steps[k] = ns[j]
-                    if nxt < k1:
+                    status[k // n_l, k % n_l] = st
+                    steps[k // n_l, k % n_l] = ns[j]
+                    act[j] = False
+                    nact -= 1
+                    while nxt < k1:
                         k = nxt
                         nxt += 1
-                        lk[j] = k
-                        p, q = pi[k], li[k]
-                        px0[j], py0[j], pz0[j] = pts[p, 0], pts[p, 1], pts[p, 2]
-                        wx[j], wy[j], wz[j] = dirs[q, 0], dirs[q, 1], dirs[q, 2]
-                        rr[j] = r0[k]
-                        rl[j] = r0[k]
-                        wr[j] = relax
-                        fp[j] = _F0
-                        sp[j] = _F0
-                        fl[j] = _F0
-                        ns[j] = 0
-                    else:
-                        act[j] = False
-                        nact -= 1
+                        p, q = k // n_l, k % n_l
+                        c, t0, slk, bg = _setup(pts, nrm, dirs, fx, p, q, start, r2, adaptive, iters, cap, radius)
+                        if c > 0.0:
+                            lk[j] = k
+                            act[j] = True
+                            nact += 1
+                            px0[j], py0[j], pz0[j] = pts[p, 0], pts[p, 1], pts[p, 2]
+                            wx[j], wy[j], wz[j] = dirs[q, 0], dirs[q, 1], dirs[q, 2]
+                            rr[j] = t0
+                            rl[j] = t0
+                            cs[j] = np.float32(c)
+                            sl[j] = slk
+                            bud[j] = bg
+                            wr[j] = relax
+                            fp[j] = _F0
+                            sp[j] = _F0
+                            fl[j] = _F0
+                            ns[j] = 0
+                            break
 
 
-def march_numba(grid: GridSDF, points: np.ndarray, dirs: np.ndarray, pairs: RayPairs,
+def march_numba(grid: GridSDF, points: np.ndarray, normals: np.ndarray, dirs: np.ndarray, fx: np.ndarray,
                 params: LTraceParams) -> tuple[np.ndarray, np.ndarray]:
-    """March the M rays of ``pairs`` through ``grid`` (CPU); points (P,3), dirs (L,3).
-
-    Returns status (M,) uint8 and steps (M,) uint16, as ``ltrace_torch.march_torch``.
+    """Trace every front-facing (point, light) pair through ``grid`` (CPU): points (P,3), unit
+    normals (P,3), light directions (L,3), fx (P,) the SDF at the points. The pair setup
+    (front-facing test, start distance, budget, slack) is done in the kernel, exactly as
+    ``ltcli.tracing.pairs.make_pairs``. Returns status (P, L) uint8 and steps (P, L) uint16.
     """
     g = np.ascontiguousarray(grid.values.detach().cpu().numpy(), dtype=np.float32)
-    status = np.zeros(pairs.m, dtype=np.uint8)
-    steps = np.zeros(pairs.m, dtype=np.uint16)
-    if pairs.m == 0:
+    n_p, n_l = points.shape[0], dirs.shape[0]
+    status = np.zeros((n_p, n_l), dtype=np.uint8)
+    steps = np.zeros((n_p, n_l), dtype=np.uint16)
+    if n_p == 0 or n_l == 0:
         return status, steps
     f32 = np.float32
-    _march_kernel(g, f32(grid.bound), f32((grid.res - 1) / (2.0 * grid.bound)), f32(grid.res - 1),
-                  np.ascontiguousarray(points, dtype=np.float32), np.ascontiguousarray(dirs, dtype=np.float32),
-                  pairs.pi, pairs.li, pairs.r0, pairs.cos, pairs.budget, pairs.slack, params.rule == "converge",
-                  f32(params.eps), f32(params.offset), f32(params.lipschitz), f32(params.relax),
-                  f32(params.radius), f32(1.0 - params.delta), status, steps)
+    c32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
+    _march_kernel(g, f32(grid.bound), f32((grid.res - 1) / (2.0 * grid.bound)), f32(grid.res - 1), c32(points),
+                  c32(normals), c32(dirs), c32(fx), float(params.start or 0.0), float(params.sphere_radius) ** 2,
+                  float(params.adaptive or 0.0), int(params.iters), int(params.adaptive_cap),
+                  params.rule == "converge", f32(params.eps), f32(params.offset), f32(params.lipschitz),
+                  f32(params.relax), f32(params.radius), f32(1.0 - params.delta), status, steps)
     return status, steps

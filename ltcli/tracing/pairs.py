@@ -51,10 +51,9 @@ def make_pairs(points: np.ndarray, normals: np.ndarray, dirs: np.ndarray, params
     pi, li = np.nonzero(cos > 0)
     c = cos[pi, li]
     t0 = start_distances(points[pi], dirs[li], params)
-    if params.adaptive is None:
-        budget = np.full(pi.shape[0], params.iters, dtype=np.int32)
-    else:
-        nb = iteration_bound(params.adaptive, t0, np.minimum(c, 1.0)) + 1
-        budget = np.clip(np.nan_to_num(nb, posinf=params.adaptive_cap), 1, params.adaptive_cap).astype(np.int32)
+    budget = np.full(pi.shape[0], params.iters, dtype=np.int32)
+    if params.adaptive is not None:
+        nb = np.minimum(iteration_bound(params.adaptive, t0, np.minimum(c, 1.0)) + 1, params.adaptive_cap)
+        budget = np.maximum(budget, nb).astype(np.int32)
     slack = np.zeros(pi.shape[0], np.float32) if fx is None else np.clip(-fx[pi], 0, params.radius).astype(np.float32)
     return RayPairs(pi=pi, li=li, r0=t0.astype(np.float32), cos=c.astype(np.float32), budget=budget, slack=slack)

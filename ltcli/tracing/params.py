@@ -27,9 +27,9 @@ Termination (the decision), ``rule``:
     on the linear convergence toward x (rate 1 - sin(phi), sin(phi) = n.w) that the
     supplementary proves; a march converging onto an occluder has f << r (n.w) instead.
 
-``adaptive`` q: each ray gets its own budget, the supplementary's bound
-N = ceil(log(q / eps0) / log(1 - sin(phi))) + 1 with eps0 = T and sin(phi) = n.w, capped at
-``adaptive_cap``; ``iters`` is then unused.
+``adaptive`` q: each ray gets its own budget, max(``iters``, min(N + 1, ``adaptive_cap``)) with
+the supplementary's bound N = ceil(log(q / eps0) / log(1 - sin(phi))), eps0 = T and
+sin(phi) = n.w: grazing rays get the steps their final approach to x needs.
 
 ``relax`` w > 1: over-relaxed steps w * f with the safe fallback of Keinert et al. 2014
 (if the new ball and the previous ball do not overlap, step back to a certified point and
