@@ -128,7 +128,9 @@ def _write_gt(out: Path, view: SourceView, cam: Camera, norm: Normalization, bg:
             m = m * norm.scale
         rel = f"gt/{kind}/{view.name}.exr"
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
-        exr.write_rgb_exr(out / rel, m if m.shape[-1] == 3 else m[..., 0], preview=kind != "depth")
+        exr.write_rgb_exr(out / rel, m if m.shape[-1] == 3 else m[..., 0], preview=False)
+        look = {"normal": (m + 1.0) / 2.0, "depth": m / max(float(m.max()), 1e-12)}.get(kind, m)
+        write_preview((out / rel).with_suffix(".png"), look)   # normals as (n+1)/2, depth / max
         rec[kind] = rel
     if view.relit:
         rec["relit"] = {}

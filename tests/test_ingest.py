@@ -95,6 +95,8 @@ def test_nerfactor_ingest_moves_ground_truth_into_the_normalized_frame(tmp_path)
     light = exr.read_rgb_exr(ds.gt_light_path)
     assert light.shape == (16, 32, 3) and light[3, 7].tolist() == [5.0, 4.0, 3.0]
     assert exr.read_rgb_exr(ds.gt_probe_path).shape == (64, 128, 3)
+    exrs = list(ds.root.rglob("*.exr"))
+    assert len(exrs) == 9 * 4 + 4 + 2 and all(p.with_suffix(".png").is_file() for p in exrs)   # a preview beside each
     assert json.loads(ds.gt_material_path.read_text()) == {"roughness": 0.3}
     for v in ds.views:
         meta = json.loads((tmp_path / "n" / v.name / "metadata.json").read_text())
