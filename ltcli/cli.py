@@ -203,6 +203,42 @@ def relight_cmd(
                f"{m['seconds_per_view']:.1f} s/view; contact sheet {art.path / 'contact_sheet.png'}")
 
 
+@bench_app.command("relight")
+def bench_relight_cmd(
+    probe: str = typer.Option("city.exr", "--probe", help="Probe (bare names: current folder, $LTRACE_PROBES, "
+                              "then the Blender studio lights under $LTRACE_DATA/probes)."),
+    grids: str = typer.Option("8x16,16x32,32x64", "--grids", help="Light grids to compare, comma-separated HxW."),
+    reference: str = typer.Option("64x128", "--reference", help="Reference light grid HxW."),
+    res: int = typer.Option(64, "--res", min=8, help="Image size in pixels."),
+) -> None:
+    """What a finer --lights grid buys: PSNR / error vs a fine reference grid, and seconds per view."""
+    import os
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from ltcli.io.probes import read_probe
+    from ltcli.lights import LightGrid
+    from ltcli.relight.bench import light_grid_study
+    from ltcli.relight.probe import PROBES_ENV, resolve_probe
+
+    data = Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+    extra = str(data / "probes" / "blender_studiolights")
+    os.environ[PROBES_ENV] = os.pathsep.join(x for x in (os.environ.get(PROBES_ENV, ""), extra) if x)
+    path = resolve_probe(probe)
+    ref = LightGrid.parse(reference)
+    rows = light_grid_study(read_probe(path), [(g.h, g.w) for g in map(LightGrid.parse, grids.split(","))],
+                            (ref.h, ref.w), res)
+    table = Table(title=f"ltrace bench relight: {path.name}, {res}x{res} px, vs {reference}")
+    for col in ("grid", "texels", "shadow rays", "s / view", "PSNR dB", "rel. error"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(r["grid"], str(r["texels"]), str(r["shadow_rays"]), f"{r['seconds']:.2f}",
+                      "ref" if r["grid"] == reference else f"{r['psnr']:.2f}", f"{100 * r['rel_err']:.2f} %")
+    Console(width=100).print(table)
+    typer.echo(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (seconds grow with other work)")
+
+
 # ---------------------------------------------------------------------------- evaluate
 @app.command("evaluate")
 def evaluate_cmd(

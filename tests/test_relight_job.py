@@ -70,3 +70,15 @@ def test_relight_cli_rejects_an_unknown_probe_in_one_line(tmp_path):
                        capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
     assert r.returncode == 2 and r.stderr.startswith("error: light probe city.exr not found")
     assert r.stderr.strip().count("\n") == 0 and not (ws.root / "relight").exists()
+
+
+def test_finer_light_grids_converge_to_the_reference():
+    # a sun-like hot spot plus sky: coarse grids blur the sun's shadow; error must fall with the grid
+    from ltcli.relight.bench import light_grid_study
+
+    probe = np.full((32, 64, 3), 0.2, np.float32)
+    probe[6:8, 20:22] = 400.0
+    rows = light_grid_study(probe, [(4, 8), (8, 16)], reference=(16, 32), res=24)
+    assert [r["grid"] for r in rows] == ["4x8", "8x16", "16x32"]
+    assert rows[0]["rel_err"] > rows[1]["rel_err"] > 0.0 == rows[2]["rel_err"]
+    assert rows[1]["psnr"] > rows[0]["psnr"] and rows[2]["psnr"] == float("inf")
