@@ -141,16 +141,110 @@ def bench_ingest_cmd(
 
 # ---------------------------------------------------------------------------- fit-surface
 @app.command("fit-surface")
-def fit_surface_cmd() -> None:
+def fit_surface_cmd(
+    target: Optional[str] = TargetArg,
+    workspace: Optional[Path] = WorkspaceOpt,
+    preset: str = typer.Option("fast", "--preset", help="fast (dense grid, CPU) or paper (8x256 MLP, 150k steps)."),
+    iters: Optional[int] = typer.Option(None, "--iters", min=1, help="Training steps (default: the preset's)."),
+    batch_rays: Optional[int] = typer.Option(None, "--batch-rays", min=1, help="Rays per step (default: the preset's)."),
+    val_every: Optional[int] = typer.Option(None, "--val-every", min=0, help="Validation render every N steps (0: off)."),
+    test_views: int = typer.Option(8, "--test-views", min=0, help="Test views rendered and scored at the end."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the initialization and of every random draw."),
+    device: str = typer.Option("auto", "--device", help="auto, cpu or cuda[:N]."),
+    from_: Optional[str] = typer.Option(None, "--from", help="Dataset version to fit, e.g. dataset/v002 (default: newest current)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run of the same parameters from its last checkpoint."),
+    force: bool = ForceOpt,
+) -> None:
     """Fit a NeuS signed-distance surface and radiance field to the dataset."""
-    _not_built("fit-surface", "fit-surface issue")
+    from stages import fit_surface
+
+    ws = resolve_target(target, workspace)
+    art = fit_surface.run(ws, {"preset": preset, "iters": iters, "batch_rays": batch_rays, "val_every": val_every,
+                               "test_views": test_views, "seed": seed, "device": device, "from": from_,
+                               "resume": resume, "force": force})
+    m = art.metrics
+    psnr = "n/a" if m["test_psnr"] is None else f"{m['test_psnr']:.2f} dB"
+    ssim = "n/a" if m["test_ssim"] is None else f"{m['test_ssim']:.4f}"
+    typer.echo(f"{art.path}: {m['iters']} steps in {m['wall_s']:.0f} s, test PSNR {psnr}, SSIM {ssim} "
+               f"({m.get('test_views', 0)} views)")
+
+
+@bench_app.command("fit-surface")
+def bench_fit_surface_cmd(
+    data: Optional[Path] = typer.Option(None, "--data", help="Data root (default $LTRACE_DATA or ../shared/data)."),
+    scene: str = typer.Option("nerf_synthetic_lego_400", "--scene", help="Folder under <data>/multiview."),
+    downscale: int = typer.Option(2, "--downscale", min=1, help="Ingest downscale (lego-400: 2 -> 200x200, 4 -> 100x100)."),
+    preset: str = typer.Option("fast", "--preset", help="fast or paper."),
+    iters: Optional[int] = typer.Option(None, "--iters", min=1, help="Training steps (default: the preset's)."),
+    batch_rays: Optional[int] = typer.Option(None, "--batch-rays", min=1),
+    val_every: int = typer.Option(250, "--val-every", min=1, help="Validation PSNR every N steps (the time curve)."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch threads (default: torch's)."),
+    workspace: Optional[Path] = WorkspaceOpt,
+) -> None:
+    """Fit a surface on a real scene: validation PSNR vs wall time, then test PSNR/SSIM (8 views)."""
+    import json
+    import os
+    import tempfile
+
+    import torch
+    from rich.console import Console
+    from rich.table import Table
+    from stages import fit_surface, ingest
+
+    from ltcli.workspace import Workspace
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    root = data or Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+    src = root / "multiview" / scene
+    if not src.is_dir():
+        raise LtraceError(f"bench fit-surface: no scene folder {src}")
+    with tempfile.TemporaryDirectory(prefix="ltrace-bench-") as tmp:
+        ws = Workspace(workspace if workspace is not None else Path(tmp))
+        ingest.run(ws, {"path": str(src), "downscale": downscale})
+        art = fit_surface.run(ws, {"preset": preset, "iters": iters, "batch_rays": batch_rays,
+                                   "val_every": val_every, "test_views": 8})
+        history = json.loads((art.path / "history.json").read_text())
+        m = art.metrics
+    table = Table(title=f"ltrace bench fit-surface: {scene} /{downscale}, preset {preset}, "
+                        f"{torch.get_num_threads()} threads")
+    for col in ("step", "wall min", "val PSNR dB"):
+        table.add_column(col, justify="right")
+    for h in history:
+        if "val_psnr" in h:
+            table.add_row(str(h["step"]), f"{h['wall_s'] / 60:.1f}", f"{h['val_psnr']:.2f}")
+    Console().print(table)
+    typer.echo(f"test ({m['test_views']} views): PSNR {m['test_psnr']:.2f} dB, SSIM {m['test_ssim']:.4f}; "
+               f"{m['iters']} steps in {m['wall_s'] / 60:.1f} min ({m['s_per_iter']:.3f} s/step) on {m['device']}")
 
 
 # ---------------------------------------------------------------------------- extract-mesh
 @app.command("extract-mesh")
-def extract_mesh_cmd() -> None:
+def extract_mesh_cmd(
+    target: Optional[str] = TargetArg,
+    workspace: Optional[Path] = WorkspaceOpt,
+    resolution: int = typer.Option(256, "--resolution", min=16, help="Marching-cubes samples per axis."),
+    grid_resolution: int = typer.Option(128, "--grid-resolution", min=2, help="Samples per axis of the saved SDF grid."),
+    largest_component: bool = typer.Option(False, "--largest-component", help="Keep only the largest connected piece."),
+    fmt: str = typer.Option("ply", "--format", help="ply, obj or glb."),
+    colors: bool = typer.Option(True, "--colors/--no-colors", help="Vertex colors from the radiance field."),
+    original_units: bool = typer.Option(False, "--original-units", help="Also write the mesh in the dataset's original frame and units."),
+    from_: Optional[str] = typer.Option(None, "--from", help="Surface version, e.g. surface/v002 (default: newest current)."),
+    force: bool = ForceOpt,
+) -> None:
     """Extract a mesh (marching cubes) and an SDF grid from the fitted surface."""
-    _not_built("extract-mesh", "fit-surface issue")
+    from stages import extract_mesh
+
+    ws = resolve_target(target, workspace)
+    art = extract_mesh.run(ws, {"resolution": resolution, "grid_resolution": grid_resolution,
+                                "largest_component": largest_component, "format": fmt, "colors": colors,
+                                "original_units": original_units, "from": from_, "force": force})
+    m = art.metrics
+    line = f"{art.path}: {m['vertices']} vertices, {m['faces']} faces"
+    if m.get("chamfer_l1") is not None:
+        line += (f"; vs GT: Chamfer-L1 {m['chamfer_l1']:.5f} ({m['chamfer_l1_pct']:.3f} % of diagonal), "
+                 f"NC {m['normal_consistency']:.4f}, F-score {m['fscore']:.4f}")
+    typer.echo(line)
 
 
 # ---------------------------------------------------------------------------- visibility

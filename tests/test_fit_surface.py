@@ -107,3 +107,16 @@ def test_bad_parameters_are_one_line_errors(sphere_ws):
         fit_surface.run(sphere_ws, {"overrides": {"field.nope": 1}, "iters": 1})
     with pytest.raises(LtraceError, match="ply, obj or glb"):
         extract_mesh.run(sphere_ws, {"format": "stl"})
+
+
+def test_cli_bad_options_exit_2_with_one_line(sphere_ws):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = [str(Path(sys.executable).parent / "ltrace")]
+    for args, msg in ((["fit-surface", str(sphere_ws.root), "--preset", "turbo"], "unknown preset"),
+                      (["extract-mesh", str(sphere_ws.root), "--format", "stl"], "ply, obj or glb")):
+        r = subprocess.run(exe + args, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2, r.stderr
+        assert r.stderr.strip().count("\n") == 0 and msg in r.stderr and r.stderr.startswith("error: ")
