@@ -198,7 +198,7 @@ def _write_payload(out: Path, scene: SourceScene, p: dict, metrics: dict,
         rgba = load_view(views[k], views[k].camera, bg, ds)
         half = views[k].image.suffix.lower() in INTEGER_FORMATS
         exr.write_rgb_exr(out / "images" / f"{views[k].name}.exr", rgba, half=half, preview=False)
-        write_preview(out / "images" / f"{views[k].name}.png", rgba)
+        write_preview(out / "images" / f"{views[k].name}.png", rgba[..., :3])   # composited: alpha adds nothing to look at
         mask = np.round(rgba[..., 3] * 255).astype(np.uint8)
         return mask, (_thumb(rgba) if k in show else None)
 

@@ -6,11 +6,12 @@ Ways to find the sphere (each reader picks one, see its docstring); each gives t
 - ``mesh_sphere``: a ground-truth mesh's bounding sphere (centre of the vertices' bounding box,
   radius to the farthest vertex).
 - ``visual_hull_sphere``: the bounding sphere of a *conservative* visual hull carved from masks
-  on a voxel grid (a coarse pass at half resolution, then a fine pass on the first hull's box). A voxel survives a
-  view when its centre projects within (projected voxel half-diagonal + 1 px) of a mask pixel
-  (alpha > 0.5), so every voxel that contains a piece of the object survives, and the sphere
-  holds the object. Voxels that project outside an image are carved: the object is assumed seen
-  whole in every view (true of NeRF-synthetic and NeRFactor renders).
+  on a voxel grid (a coarse pass at half resolution, then a fine pass on the first hull's box). A
+  voxel survives a view when its centre projects within a square of half size r of a mask pixel
+  (alpha > 0.5), r = the view's largest projected voxel half-diagonal + 1 px, rounded up; so
+  every voxel that contains a piece of the object survives, and the sphere holds the object.
+  Voxels that project outside an image are carved: the object is assumed seen whole in every
+  view (true of NeRF-synthetic and NeRFactor renders).
 - ``axes_meeting_point``: without masks or mesh, the point nearest to every optical axis (least
   squares) as the centre; the radius then comes from the format (``ngp``: its scene cube).
 """
@@ -92,22 +93,25 @@ def axes_meeting_point(cams: list[Camera]) -> np.ndarray:
     return np.linalg.solve(A, b)
 
 
-def _carve(cams: list[Camera], dists: list[np.ndarray], lo: np.ndarray, hi: np.ndarray,
+def _carve(cams: list[Camera], fgs: list[np.ndarray], lo: np.ndarray, hi: np.ndarray,
            res: int) -> tuple[np.ndarray, float]:
-    """Voxel centres (M,3) of the conservative hull in the box [lo, hi], and the voxel half-diagonal."""
+    """Voxel centres (M,3) of the conservative hull in the box [lo, hi] carved by the foreground
+    masks fgs (H,W) bool, and the voxel half-diagonal."""
     axes = [np.linspace(lo[k], hi[k], res + 1) for k in range(3)]
     mids = [0.5 * (a[1:] + a[:-1]) for a in axes]
     pts = np.stack(np.meshgrid(*mids, indexing="ij"), -1).reshape(-1, 3)
     half = 0.5 * float(np.linalg.norm((hi - lo) / res))
-    for cam, dist in zip(cams, dists):
+    for cam, fg in zip(cams, fgs):
         uv, z = cam.project(pts)
         ok = z > 1e-9
         col = np.floor(np.where(ok, uv[:, 0], -1)).astype(np.int64)
         row = np.floor(np.where(ok, uv[:, 1], -1)).astype(np.int64)
         ok &= (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
-        rpx = np.where(ok, max(cam.fx, cam.fy) * half / np.where(ok, z, 1.0), 0.0)
         keep = np.zeros(len(pts), bool)
-        keep[ok] = dist[row[ok], col[ok]] <= rpx[ok] + 1.0
+        if ok.any():
+            rmax = int(np.ceil(max(cam.fx, cam.fy) * half / z[ok].min() + 1.0))
+            near = scipy.ndimage.maximum_filter(fg, size=2 * rmax + 1)
+            keep[ok] = near[row[ok], col[ok]]
         pts = pts[keep]
         if len(pts) == 0:
             break
@@ -122,12 +126,12 @@ def visual_hull_sphere(cams: list[Camera], masks: list[np.ndarray], res: int = H
         raise LtraceError("visual hull needs one mask per camera")
     pick = np.unique(np.linspace(0, len(cams) - 1, min(HULL_MAX_VIEWS, len(cams))).round().astype(int))
     cams = [cams[i] for i in pick]
-    dists = [scipy.ndimage.distance_transform_edt(masks[i] <= MASK_THRESHOLD).astype(np.float32) for i in pick]
+    fgs = [np.asarray(masks[i]) > MASK_THRESHOLD for i in pick]
     c0 = axes_meeting_point(cams)
     R = min(float(np.linalg.norm(cam.center - c0)) for cam in cams)
     lo, hi = c0 - R, c0 + R
     for r in (max(8, res // 2), res):
-        pts, half = _carve(cams, dists, lo, hi, r)
+        pts, half = _carve(cams, fgs, lo, hi, r)
         if len(pts) == 0:
             raise LtraceError("the masks carve away every voxel: cameras and masks disagree")
         step = (hi - lo) / r
