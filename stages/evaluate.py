@@ -14,8 +14,9 @@ appended when two share a label). Per method, on the relight's views (``ltcli.ev
 Predictions are composited on the dataset background with the ground-truth coverage as alpha
 (the foreground mask); ground truth is block-averaged to the render size when relight ran at
 ``--res``. Per surface: ``geometry`` from the mesh artifact's metrics (Chamfer-L1, normal
-consistency, F-score vs the GT mesh); ``visibility`` from the visibility artifact's metrics when
-it reports agreement with exact visibility. A table is left out when its ground truth is absent.
+consistency, F-score vs the GT mesh). Per method, ``visibility``: the relight artifact's
+agreement of its shadow rays with exact rays on the GT mesh (``visibility_vs_reference``), else the
+visibility artifact's own metrics when it reports them. A table is left out when its ground truth is absent.
 
 Payload: ``tables.md``, ``tables.csv``, ``records.json`` (``ltcli.evaluation.tables``), and
 ``plots/pareto_relight.png`` (relit PSNR vs chain wall time, Pareto front), ``plots/psnr_vs_time.png``
@@ -205,7 +206,12 @@ def run(ws: Workspace, params: dict) -> Artifact:
                 methods[label] = a.ref
                 with run.timer("images"):
                     records += _method_records(scene, label, a, ds, lpips_net)
-                records += _artifact_records(scene, label, "visibility", chain.get("visibility"), VISIBILITY_KEYS)
+                vs_gt = a.metrics.get("visibility_vs_reference")
+                if vs_gt:
+                    records += [Record(scene, label, "visibility", k, float(vs_gt[k]), "vs exact rays on the GT mesh",
+                                       int(vs_gt["pairs"])) for k in VISIBILITY_KEYS]
+                else:
+                    records += _artifact_records(scene, label, "visibility", chain.get("visibility"), VISIBILITY_KEYS)
                 records += _time_records(scene, label, chain)
             records += _artifact_records(scene, "Ours", "geometry", mesh, GEOMETRY_KEYS)
             out = run.dir

@@ -19,6 +19,10 @@ Payload:
 over the front-lit texels), ``lights/<probe>.exr`` (the light as shaded, exposure applied,
 h x w lat-long) -- each EXR linear float32 with an sRGB PNG preview beside it -- and
 ``contact_sheet.png`` (views x [learned light, probes], light swatches on top).
+With ``visibility_vs_gt`` (default) and a ground-truth mesh in the dataset, the shadow rays are
+also cast exactly against that mesh (Embree, from the same fitted-surface hits) and the
+agreement goes into the metrics (``visibility_vs_reference``: agreement, false shadow, false
+light over the front-lit pairs), which ``ltrace evaluate`` tables per method.
 ``--res PX`` renders at the dataset size divided by the integer n nearest to (longest side / PX),
 so the ground truth block-averages exactly onto the renders.
 """
@@ -51,7 +55,7 @@ from ltcli.workspace import Artifact, Workspace, sha256_file
 
 DEFAULTS: dict[str, Any] = {"probes": [], "rotate": 0.0, "exposure": "none", "views": "test", "olat": [],
                             "olat_intensity": 200.0, "res": None, "lights": None, "method": "ltrace",
-                            "iters": 20, "filter": "sphere"}
+                            "iters": 20, "filter": "sphere", "visibility_vs_gt": True}
 METHODS = ("ltrace", "mesh", "volume")
 
 
@@ -171,6 +175,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
         olat_light(grid, k)                              # range check before anything is written
     hits_sdf = _load_surface(surface)
     vis_fn, vis_what = _visibility(ws, surface, hits_sdf, p["method"], p["iters"])
+    gt_mesh = ds.gt_mesh_path if p["visibility_vs_gt"] else None
+    reference = mesh_visibility_fn(trimesh.load(gt_mesh, force="mesh")) if gt_mesh is not None else None
     sources = {"probes": {q.path.as_posix(): sha256_file(q.path) for q in prepared}}
     inputs = {"factors": factors, "surface": surface, "dataset": dataset}
     with ws.open_run("relight", p, inputs=inputs, sources=sources, force=force) as run:
@@ -180,7 +186,7 @@ def run(ws: Workspace, params: dict) -> Artifact:
                          visibility=vis_fn,
                          material=factorizer_material(model), learned=learned, train_grid=train_grid, grid=grid,
                          probes=prepared, scales=scales, olat=p["olat"], olat_intensity=p["olat_intensity"],
-                         res=p["res"], background=ds.background)
+                         res=p["res"], background=ds.background, reference=reference)
         run.metrics.update(run_job(job, run.dir, run.timer))
         run.metrics["visibility_sdf"] = vis_what
     assert run.artifact is not None

@@ -47,14 +47,16 @@ def _relight_artifact(ws, dataset, iters, novel_srgb, albedo_div, city_k):
     views = ["test_000", "test_001"]
     params = {"probes": ["/probes/city.exr"], "rotate": 0.0, "exposure": "none", "views": "test", "olat": [],
               "olat_intensity": 200.0, "res": None, "lights": None, "method": "ltrace", "iters": iters,
-              "filter": "sphere"}
+              "filter": "sphere", "visibility_vs_gt": True}
     with ws.open_run("relight", params, inputs={"dataset": dataset}) as run:
         for v in views:
             for rel, val in ((f"novel/{v}", np.full(3, srgb_to_linear(np.array(novel_srgb)))),
                              (f"albedo/{v}", GT_ALBEDO / albedo_div), (f"relit/city/{v}", GT_CITY * city_k * RAMP)):
                 (run.dir / rel).parent.mkdir(parents=True, exist_ok=True)
                 exr.write_rgb_exr(run.dir / f"{rel}.exr", np.broadcast_to(val, (RES, RES, 3)).astype(np.float32).copy())
-        run.metrics.update({"views": views, "light_grid": "16x32", "hit_pixels": 1, "visibility_sdf": "neural",
+        run.metrics.update({"views": views, "light_grid": "16x32", "hit_pixels": 1, "visibility_sdf": "ltrace:neural",
+                            "visibility_vs_reference": {"agreement": 0.9 + 0.01 * iters / 20, "false_shadow": 0.06,
+                                                        "false_light": 0.04 - 0.01 * iters / 20, "pairs": 1000},
                             "learned_light_mean_luma": 1.0,
                             "probes": [{"name": "city", "path": "/probes/city.exr", "source_size": [512, 1024],
                                         "negatives_clamped": 0, "min_value": 0.0, "exposure_scale": 1.0}]})
@@ -83,6 +85,8 @@ def test_evaluate_stage_tables_match_closed_forms(tmp_path):
     assert raw2 < raw1 - 3.0 and al2 == pytest.approx(al1, abs=1e-6)
     assert get[("Ours", "relight_aligned", "psnr")].value == pytest.approx(al1)      # one probe: all = city
     assert get[("Ours", "novel_view", "lpips")].value is None
+    assert get[("Ours (v002)", "visibility", "agreement")].value == pytest.approx(0.94)
+    assert get[("Ours", "visibility", "false_light")].n == 1000
     assert get[("Ours", "time", "relight")].value >= 0 and ("Ours", "time", "dataset") in get
     md = art.file("tables.md").read_text()
     assert "| Method | ws | Avg |" in md and "| Ours (v002) | 20.000 | 20.000 |" in md

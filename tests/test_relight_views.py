@@ -57,16 +57,20 @@ def test_lambertian_sphere_with_ltracing_under_constant_light_renders_rho_L():
     assert np.quantile(out.mean_visibility[out.mask], 0.02) > 0.95
 
 
+def _scene_mesh():
+    floor = trimesh.creation.box(extents=(1.4, 1.4, 0.1))
+    floor.apply_translation((0.0, 0.0, -0.05))
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.25)
+    ball.apply_translation((0.0, 0.0, 0.35))
+    return trimesh.util.concatenate([floor, ball])
+
+
 def _visibility(method, sdf):
     if method == "ltrace":
         return ltrace_visibility(sdf, LTraceParams())
     if method == "volume":
         return volume_visibility_fn(sdf, VolumeParams())
-    floor = trimesh.creation.box(extents=(1.4, 1.4, 0.1))
-    floor.apply_translation((0.0, 0.0, -0.05))
-    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.25)
-    ball.apply_translation((0.0, 0.0, 0.35))
-    return mesh_visibility_fn(trimesh.util.concatenate([floor, ball]))
+    return mesh_visibility_fn(_scene_mesh())
 
 
 @pytest.mark.parametrize("method, tol", [("ltrace", 1e-5), ("mesh", 1e-5), ("volume", 0.05)])
@@ -81,7 +85,11 @@ def test_sphere_over_floor_casts_its_shadow_under_a_zenith_olat(method, tol):
     light = olat_light(grid, k, 10.0)
     hits = view_hits(sdf, _camera([1.6, 0.4, 1.4], res=32, fov_deg=45.0))
     out = render_view(hits, constant_material([0.5, 0.5, 0.5]), [light], grid, _visibility(method, sdf),
-                      np.zeros(3), chunk=300)
+                      np.zeros(3), chunk=300, reference=mesh_visibility_fn(_scene_mesh()))
+    c = out.vis_counts
+    assert c["pairs"] == int(((hits.normals @ grid.directions.T) > 0).sum())
+    assert c["agree"] + c["false_shadow"] + c["false_light"] == c["pairs"]
+    assert c["agree"] / c["pairs"] > (1.0 if method == "mesh" else 0.97) - 1e-12
     img = out.images[0][..., 0].ravel()[hits.pixel]
     on_floor = (np.abs(hits.points[:, 2]) < 1e-3) & (hits.normals[:, 2] > 0.99)     # top face only
     rxy = np.linalg.norm(hits.points[:, :2], axis=1)

@@ -34,7 +34,8 @@ class RelightJob:
     (train_grid.n, 3) learned light; ``probes`` prepared on ``grid`` with one exposure scale each;
     ``olat``: texel indices of ``grid`` lit at ``olat_intensity``; ``res``: longest image side in
     pixels (rendered at the size divided by the nearest integer), None = full size;
-    ``background``: (3,) linear colour of pixels off the surface."""
+    ``background``: (3,) linear colour of pixels off the surface; ``reference``: exact visibility
+    (e.g. Embree on the ground-truth mesh) to measure the shadow rays against, or None."""
 
     views: list[tuple[str, Camera]]
     hits_sdf: SDF
@@ -49,6 +50,7 @@ class RelightJob:
     olat_intensity: float = 200.0
     res: int | None = None
     background: np.ndarray = field(default_factory=lambda: np.ones(3, np.float32))
+    reference: VisibilityFn | None = None
 
 
 def write_image(path: Path, img: np.ndarray) -> None:
@@ -76,6 +78,7 @@ def run_job(job: RelightJob, out: Path,
         [olat_light(job.grid, k, job.olat_intensity) for k in job.olat]
     rows: list[list[np.ndarray]] = []
     hit_pixels, n_div = 0, 1
+    counts: dict[str, int] = {}
     t0 = time.perf_counter()
     with Progress(TextColumn("[bold]relight[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), transient=True) as bar:
@@ -89,7 +92,10 @@ def run_job(job: RelightJob, out: Path,
             hit_pixels += int(hits.pixel.shape[0])
             bar.update(task, description=f"{name}: shadow rays + shading")
             with timer("render"):
-                r = render_view(hits, job.material, lights, job.grid, job.visibility, job.background)
+                r = render_view(hits, job.material, lights, job.grid, job.visibility, job.background,
+                                reference=job.reference)
+                for k, c in r.vis_counts.items():
+                    counts[k] = counts.get(k, 0) + c
                 images = r.images
                 if not same_grid:
                     images = render_view(hits, job.material, [job.learned], job.train_grid, job.visibility,
@@ -109,7 +115,12 @@ def run_job(job: RelightJob, out: Path,
     header = [probe_swatch(job.learned, job.train_grid.h, job.train_grid.w, 128)] + \
              [probe_swatch(light, job.grid.h, job.grid.w, 128) for light in probe_lights]
     contact_sheet(out / "contact_sheet.png", rows, header)
-    return {
+    metrics: dict = {}
+    if counts.get("pairs"):
+        n = counts["pairs"]
+        metrics["visibility_vs_reference"] = {"agreement": counts["agree"] / n, "false_shadow": counts["false_shadow"] / n,
+                                              "false_light": counts["false_light"] / n, "pairs": n}
+    return metrics | {
         "views": [name for name, _ in job.views],
         "probes": [{"name": q.name, "path": q.path.as_posix(), "source_size": list(q.source_size),
                     "negatives_clamped": q.negatives_clamped, "min_value": q.min_value,

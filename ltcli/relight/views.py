@@ -9,7 +9,7 @@ runs in chunks of hit points so memory stays O(chunk x light texels) whatever th
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -93,20 +93,26 @@ def volume_visibility_fn(sdf: SDF, params: VolumeParams) -> VisibilityFn:
 @dataclass
 class ViewRender:
     """``images[j]``: linear (H, W, 3) under light j; ``albedo`` (H, W, 3) (background where no hit);
-    ``mask`` (H, W) bool hits; ``mean_visibility`` (H, W) mean V over front-lit texels (0 off the surface)."""
+    ``mask`` (H, W) bool hits; ``mean_visibility`` (H, W) mean V over front-lit texels (0 off the surface);
+    ``vis_counts``: with a reference visibility, counts over the front-lit (hit, texel) pairs:
+    ``pairs``, ``agree`` (both visible or both occluded, V thresholded at 0.5), ``false_shadow``
+    (occluded here, visible in the reference), ``false_light`` (the opposite); else empty."""
 
     images: list[np.ndarray]
     albedo: np.ndarray
     mask: np.ndarray
     mean_visibility: np.ndarray
+    vis_counts: dict[str, int] = field(default_factory=dict)
 
 
 @torch.no_grad()
 def render_view(hits: ViewHits, material: Material, lights: Sequence[np.ndarray], grid: LightGrid,
                 visibility: VisibilityFn | None, background: np.ndarray, chunk: int = 16384,
-                progress: Callable[[int], None] | None = None) -> ViewRender:
+                progress: Callable[[int], None] | None = None, reference: VisibilityFn | None = None) -> ViewRender:
     """Shade the hits of one view under every light ((L, 3) each on ``grid``); ``visibility`` None
-    means every light is visible (a convex object). ``progress(n)`` after each chunk of n hits."""
+    means every light is visible (a convex object). ``progress(n)`` after each chunk of n hits.
+    ``reference`` (e.g. exact ray casting on a ground-truth mesh) is traced at the same pairs and
+    compared with ``visibility`` (``ViewRender.vis_counts``)."""
     n_px = hits.height * hits.width
     bg = np.asarray(background, np.float32).reshape(1, 3)
     outs = [np.repeat(bg, n_px, axis=0) for _ in lights]
@@ -114,6 +120,7 @@ def render_view(hits: ViewHits, material: Material, lights: Sequence[np.ndarray]
     mean_vis = np.zeros(n_px, np.float32)
     lights_t = [torch.from_numpy(np.array(light, np.float32)) for light in lights]
     dirs = grid.directions.astype(np.float32)
+    counts = dict.fromkeys(("pairs", "agree", "false_shadow", "false_light"), 0) if reference is not None else {}
     for s in range(0, hits.pixel.shape[0], chunk):
         sl = slice(s, min(s + chunk, hits.pixel.shape[0]))
         p, n, wo = (torch.from_numpy(a[sl]) for a in (hits.points, hits.normals, hits.view_dirs))
@@ -124,7 +131,15 @@ def render_view(hits: ViewHits, material: Material, lights: Sequence[np.ndarray]
             vis = torch.from_numpy(np.ascontiguousarray(v, np.float32))
             mean_vis[hits.pixel[sl]] = (v * front).sum(1) / np.maximum(front.sum(1), 1)
         else:
+            v = np.ones(front.shape, np.float32)
             mean_vis[hits.pixel[sl]] = 1.0
+        if reference is not None:
+            mine = v[front] >= 0.5
+            ref = reference(hits.points[sl], hits.normals[sl], dirs)[front] >= 0.5
+            counts["pairs"] += int(front.sum())
+            counts["agree"] += int((mine == ref).sum())
+            counts["false_shadow"] += int((~mine & ref).sum())
+            counts["false_light"] += int((mine & ~ref).sum())
         albedo, spec = material(p)
         for out, img in zip(outs, relight_points(n, wo, albedo, lights_t, grid, vis=vis, specular=spec, chunk=chunk)):
             out[hits.pixel[sl]] = img.numpy()
@@ -133,7 +148,7 @@ def render_view(hits: ViewHits, material: Material, lights: Sequence[np.ndarray]
             progress(sl.stop - sl.start)
     shape = (hits.height, hits.width, 3)
     return ViewRender([o.reshape(shape) for o in outs], albedo_img.reshape(shape), hits.mask,
-                      mean_vis.reshape(hits.height, hits.width))
+                      mean_vis.reshape(hits.height, hits.width), counts)
 
 
 def constant_material(albedo: Sequence[float]) -> Material:
