@@ -215,9 +215,7 @@ def run(ws: Workspace, params: dict) -> Artifact:
                 records += _time_records(scene, label, chain)
             records += _artifact_records(scene, "Ours", "geometry", mesh, GEOMETRY_KEYS)
             out = run.dir
-            tables.write_markdown(out / "tables.md", records, title=f"ltrace evaluation: {scene}")
-            tables.write_csv(out / "tables.csv", records)
-            tables.write_json(out / "records.json", records, {"scene": scene, "methods": methods})
+            tables.write_report(out, records, f"ltrace evaluation: {scene}", {"scene": scene, "methods": methods})
             made = _plots(out, records)
             run.metrics.update({"scene": scene, "methods": methods, "records": len(records),
                                 "lpips": "computed" if lpips_state == "computed" else f"n/a: {lpips_state}",

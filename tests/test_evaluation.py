@@ -125,6 +125,15 @@ def test_csv_and_json_round_trip_exactly(tmp_path):
         tables.read_json(tmp_path / "bad.json")
 
 
+def test_report_of_two_scenes_averages_over_both(tmp_path):
+    a = [Record("drums", "Ours, LT", "novel_view", "psnr", 24.0)]
+    b = [Record("lego", "Ours, LT", "novel_view", "psnr", 30.0)]
+    paths = tables.write_report(tmp_path, a + b, "two scenes")
+    assert [p.name for p in paths] == ["tables.md", "tables.csv", "records.json"]
+    assert "| Ours, LT | 24.000 | 30.000 | 27.000 |" in paths[0].read_text()
+    assert tables.read_json(paths[2]) == tables.read_csv(paths[1]) == a + b
+
+
 def test_pareto_front_on_known_points():
     t = [1.0, 2.0, 3.0, 4.0, 2.0]
     v = [20.0, 25.0, 24.0, 30.0, 25.0]                   # 3 s / 24 dB is dominated; the two at 2 s tie

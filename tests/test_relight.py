@@ -167,6 +167,18 @@ def test_real_probe_by_bare_name_keeps_its_power_on_the_grid(monkeypatch, tmp_pa
     assert power(probe.light, grid) == pytest.approx(power(src, LightGrid(512, 1024)), rel=1e-4)
 
 
+@pytest.mark.data
+@pytest.mark.skipif(not PROBES.exists(), reason="needs ../shared/data/probes")
+def test_real_dwab_probe_reports_its_clamped_negatives():
+    from ltcli.io.images import read_linear
+
+    path = PROBES / "blender_studiolights" / "forest.exr"
+    raw = read_linear(path)[..., :3]
+    probe = prepare_probe(path, LightGrid(16, 32))
+    assert probe.negatives_clamped == int((raw < 0).sum()) > 0
+    assert probe.min_value == pytest.approx(float(raw.min())) and probe.light.min() >= 0.0
+
+
 def test_olat_texels_parse_and_light_one_texel():
     grid = LightGrid(16, 32)
     assert parse_texels("37, 2:5,37", grid) == [37, 2 * 32 + 5]

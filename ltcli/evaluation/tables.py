@@ -8,7 +8,7 @@ relighting tables after the all-probe one, probes in order of appearance).
 
 Files: ``write_markdown`` (human), ``write_csv`` / ``read_csv`` and ``write_json`` /
 ``read_json`` (machine: one record per scene x method x table x metric; ``read_*`` gives back
-exactly the records written).
+exactly the records written); ``write_report`` writes all three.
 """
 
 from __future__ import annotations
@@ -135,3 +135,15 @@ def read_json(path: str | Path) -> list[Record]:
     if doc.get("version", 0) > JSON_VERSION:
         raise LtraceError(f"{path}: evaluation JSON v{doc.get('version')} is newer than this ltrace reads (v{JSON_VERSION})")
     return [Record.from_dict(d) for d in doc["records"]]
+
+
+def write_report(folder: str | Path, records: list[Record], title: str = "ltrace evaluation",
+                 extra: dict | None = None) -> list[Path]:
+    """``tables.md``, ``tables.csv`` and ``records.json`` in ``folder`` (records of one or many
+    scenes: concatenating several scenes' records gives the multi-scene tables with Avg)."""
+    folder = Path(folder)
+    paths = [folder / "tables.md", folder / "tables.csv", folder / "records.json"]
+    write_markdown(paths[0], records, title)
+    write_csv(paths[1], records)
+    write_json(paths[2], records, extra)
+    return paths
