@@ -71,7 +71,7 @@ class Trainer:
         groups = [{"params": [p for p in self.model.parameters() if id(p) not in tables], "base_lr": cfg.lr}]
         if tables:
             groups.append({"params": self.model.field.table_parameters(), "base_lr": cfg.lr_grid, "eps": 1e-15})
-        self.optim = torch.optim.Adam(groups, lr=cfg.lr, betas=(0.9, 0.99))
+        self.optim = torch.optim.Adam(groups, lr=cfg.lr, betas=(0.9, 0.99), fused=True)
         self.gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.step = 0
         self.history: list[dict] = []
