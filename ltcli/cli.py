@@ -249,16 +249,159 @@ def extract_mesh_cmd(
 
 # ---------------------------------------------------------------------------- visibility
 @app.command("visibility")
-def visibility_cmd() -> None:
+def visibility_cmd(
+    target: Optional[str] = TargetArg,
+    workspace: Optional[Path] = WorkspaceOpt,
+    method: str = typer.Option("ltrace", "--method", help="ltrace (sphere tracing), volume (NeuS integration) or mesh (Embree)."),
+    sdf: str = typer.Option("gt-mesh", "--sdf", help="gt-mesh (dataset GT mesh baked to a grid), surface (fitted NeuS) or grid (extract-mesh SDF grid)."),
+    views: str = typer.Option("all", "--views", help="Comma-separated splits (train, val, test), all, or view names."),
+    shard: str = typer.Option("0/1", "--shard", help="i/n: trace every n-th selected view starting at i."),
+    lights: str = typer.Option("16x32", "--lights", help="Light grid HxW (lat-long texels)."),
+    downscale: int = typer.Option(1, "--downscale", min=1, help="Trace at 1/k of the image resolution."),
+    grid_res: int = typer.Option(128, "--grid-res", min=8, help="Samples per axis of the baked GT-mesh SDF grid."),
+    device: str = typer.Option("auto", "--device", help="auto, cpu or cuda (torch paths; the grid kernel runs on CPU)."),
+    iters: int = typer.Option(20, "--iters", min=1, help="L-Tracing steps per shadow ray."),
+    rule: str = typer.Option("converge", "--rule", help="converge (ltrace default) or paper (the official code's rule)."),
+    eps: float = typer.Option(1e-4, "--eps", help="Hit threshold |f| < eps."),
+    offset: float = typer.Option(1e-3, "--offset", help="Arrival offset: visible when the march gets this close to the point."),
+    start: Optional[float] = typer.Option(None, "--start", help="Start this far before the point (paper: 0.5); default the bounding sphere."),
+    relax: float = typer.Option(1.0, "--relax", help="Over-relaxation factor in [1, 2) (Keinert et al. 2014 fallback)."),
+    adaptive: Optional[float] = typer.Option(None, "--adaptive", help="q: per-ray budget from the supplementary bound."),
+    lipschitz: float = typer.Option(1.0, "--lipschitz", help="Divide steps by L for fields that are not true distances."),
+    radius: float = typer.Option(0.02, "--radius", help="converge rule: hits within this distance of the point are the point."),
+    delta: float = typer.Option(0.3, "--delta", help="converge rule: tolerance of the tangent-plane test for timeouts."),
+    from_: Optional[str] = typer.Option(None, "--from", help="Dataset version, e.g. dataset/v002 (default: newest current)."),
+    force: bool = ForceOpt,
+) -> None:
     """Light visibility per pixel and light texel by L-Tracing (or volume / mesh baselines)."""
-    _not_built("visibility", "L-Tracing issue")
+    from rich.progress import Progress
+
+    from stages import visibility
+
+    ws = resolve_target(target, workspace)
+    params = {"method": method, "sdf": sdf, "views": views, "shard": shard, "lights": lights, "downscale": downscale,
+              "grid_res": grid_res, "device": device, "iters": iters, "rule": rule, "eps": eps, "offset": offset,
+              "start": start, "relax": relax, "adaptive": adaptive, "lipschitz": lipschitz, "radius": radius,
+              "delta": delta, "from": from_, "force": force}
+    with Progress(transient=True) as prog:
+        task = prog.add_task("visibility", total=None)
+
+        def step(name: str, i: int, n: int) -> None:
+            prog.update(task, total=n, completed=i, description=f"visibility {name}")
+
+        art = visibility.run(ws, params, progress=step)
+    m = art.metrics
+    typer.echo(f"{art.path}: {m['views']} views, {m['rays']} shadow rays, {m['rays_per_s'] / 1e6:.2f} M rays/s, "
+               f"mean visibility {m['mean_visibility']:.3f} ({m['method']})")
+
+
+@bench_app.command("visibility")
+def bench_visibility_cmd(
+    scene: Optional[list[str]] = typer.Option(None, "--scene", help="Scene(s): built-in (blocks, thin, glossy) or a "
+                                              "mesh name under <data>/meshes (cow, rocker-arm, ...). Default: all "
+                                              "built-ins + cow + rocker-arm (--quick: blocks + cow)."),
+    quick: bool = typer.Option(False, "--quick", help="Fewer points, a 96^3 grid, no 512x512 view."),
+    json_path: Optional[Path] = typer.Option(None, "--json", help="Also write the records to this JSON file."),
+    out: Path = typer.Option(Path("bench/visibility"), "--out", help="Folder for results.md/.csv/.json and PNGs."),
+    data: Optional[Path] = typer.Option(None, "--data", help="Data root (default $LTRACE_DATA or ../shared/data)."),
+) -> None:
+    """L-Tracing (both rules, 5-80 iterations, adaptive, relaxed), volume integration and Embree, scored against
+    exact visibility (Embree on the GT mesh); prints the table, writes md/CSV/JSON, a Pareto and ablation PNGs."""
+    import json
+    import os
+
+    from rich.console import Console
+    from rich.progress import Progress
+    from rich.table import Table
+
+    from ltcli.tracing import bench
+
+    root = data or Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+    root = root if root.is_dir() else None
+    present = [m for m in bench.DATA_MESHES if root is not None and (root / "meshes" / f"{m}.obj").is_file()]
+    names = list(scene) if scene else (["blocks", *present[:1]] if quick else ["blocks", "thin", "glossy", *present])
+    cfg = bench.BenchConfig.make(quick)
+    console = Console(width=200)
+    rows: list[dict] = []
+    ablations: dict = {}
+    with Progress(console=console, transient=True) as prog:
+        task = prog.add_task("bench visibility", total=len(names) + int(cfg.view512))
+        for name in names:
+            r, ab = bench.bench_scene(name, bench.load_scene(name, root), cfg, console.log)
+            rows += r
+            ablations[name] = ab
+            prog.advance(task)
+        if cfg.view512:
+            rows.append({"scene_of": names[0], **bench.bench_view512(bench.load_scene(names[0], root), cfg.grid_res,
+                                                                  console.log)})
+            prog.advance(task)
+    table = Table(title=f"ltrace bench visibility ({'quick' if quick else 'full'}; rays = front-facing shadow rays)")
+    for col in ("scene", "method", "rule", "setting", "s", "rays", "Mrays/s", "agree", "false vis", "false occ",
+                "mean vis err", "steps"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        if "scene" in r:
+            table.add_row(r["scene"], r["method"], r["rule"], r["setting"], f"{r['seconds']:.2f}", str(r["rays"]),
+                          f"{r['rays_per_s'] / 1e6:.2f}", f"{r['agreement']:.4f}", f"{r['false_visible']:.4f}",
+                          f"{r['false_occluded']:.4f}", f"{r['mean_vis_abs_err']:.4f}", f"{r['mean_steps']:.1f}")
+    console.print(table)
+    for name in names:
+        by = {(r["method"], r["rule"], r["setting"]): r for r in rows if r.get("scene") == name}
+        lt, pa = by[("ltrace", "converge", "N=20")], by[("ltrace", "paper", "N=20")]
+        vol = next(r for k, r in by.items() if k[0] == "volume")
+        mc = next(r for k, r in by.items() if k[0] == "mesh-extracted")
+        console.print(f"{name}: L-Tracing@20 agreement {lt['agreement']:.4f} (paper rule {pa['agreement']:.4f}); "
+                      f"{lt['rays_per_s'] / vol['rays_per_s']:.0f}x volume integration; "
+                      f"{lt['rays_per_s'] / mc['rays_per_s']:.2f}x Embree on the extracted mesh")
+    for r in rows:
+        if r.get("method") == "ltrace-view512":
+            console.print(f"one 512x512 view x 512 lights: {r['seconds']:.1f} s (target <= 60 s)")
+    files = bench.write_outputs(rows, ablations, out)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps([r for r in rows if "scene" in r], indent=1))
+        files.append(json_path)
+    console.print("wrote " + ", ".join(str(f) for f in files))
 
 
 # ---------------------------------------------------------------------------- factorize
 @app.command("factorize")
-def factorize_cmd() -> None:
+def factorize_cmd(
+    target: Optional[str] = TargetArg,
+    workspace: Optional[Path] = WorkspaceOpt,
+    brdf: str = typer.Option("ggx", "--brdf", help="lambert, ggx (analytic, per-point roughness/specular), "
+                             "latent (learned prior) or auto (cheapest model that validates within 10 %)."),
+    preset: str = typer.Option("fast", "--preset", help="fast (1500 iters x 1024 rays) or paper (5000 x 2048, lr 5e-3)."),
+    iters: Optional[int] = typer.Option(None, "--iters", min=1, help="Iterations (default: the preset's)."),
+    rays: Optional[int] = typer.Option(None, "--rays", min=1, help="Surface samples per iteration (default: the preset's)."),
+    weights: str = typer.Option("paper", "--weights", help="Smoothness/TV weights: paper (L-Tracing code) or nerfactor."),
+    albedo_smooth: Optional[float] = typer.Option(None, "--albedo-smooth", min=0, help="Override the albedo smoothness weight."),
+    brdf_smooth: Optional[float] = typer.Option(None, "--brdf-smooth", min=0, help="Override the BRDF smoothness weight."),
+    jitter: Optional[float] = typer.Option(None, "--jitter", min=0, help="Override the point jitter std (scene units)."),
+    prior: Optional[Path] = typer.Option(None, "--prior", help="BRDF prior folder (default: the shipped one)."),
+    visibility_online: Optional[str] = typer.Option(None, "--visibility-online", help="ltrace|volume: recompute "
+                                                    "visibility per batch (not built yet)."),
+    seed: int = typer.Option(0, "--seed"),
+    device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda[:N] (default: cuda when present)."),
+    from_: Optional[str] = typer.Option(None, "--from", help="Visibility version, e.g. visibility/v002 (default: newest current)."),
+    force: bool = ForceOpt,
+) -> None:
     """Factorize albedo, BRDF and lighting from the surface and its visibility."""
-    _not_built("factorize", "factorize issue")
+    from stages import factorize
+
+    if visibility_online is not None:
+        raise NotBuiltError("--visibility-online is not built yet (factorize issue); nothing was written")
+    ws = resolve_target(target, workspace)
+    art = factorize.run(ws, {"brdf": brdf, "preset": preset, "iters": iters, "rays": rays, "weights": weights,
+                             "albedo_smooth": albedo_smooth, "brdf_smooth": brdf_smooth, "jitter": jitter,
+                             "prior": str(prior) if prior else None, "seed": seed, "device": device,
+                             "from": from_}, force=force)
+    m = art.metrics
+    parts = [f"{k} {m[k]:.2f}" for k in ("rerender_psnr", "albedo_psnr_raw", "albedo_psnr_aligned", "light_corr")
+             if k in m]
+    typer.echo(f"{art.path}: brdf {m['brdf_model']}, {', '.join(parts)}, {m['wall_s']:.0f} s")
+    for step in m.get("auto", {}).get("steps", []):
+        typer.echo(f"auto: {step}")
 
 
 # ---------------------------------------------------------------------------- relight
@@ -457,9 +600,26 @@ def bench_synth_cmd(
 
 # ---------------------------------------------------------------------------- pretrain-brdf
 @app.command("pretrain-brdf")
-def pretrain_brdf_cmd() -> None:
+def pretrain_brdf_cmd(
+    out: Path = typer.Option(Path("brdf-prior"), "--out", help="Folder for brdf_prior.pt + manifest.json "
+                             "(the shipped prior: ltcli/reflectance/prior_weights)."),
+    merl: Optional[Path] = typer.Option(None, "--merl", help="Folder of MERL .binary files (default: the analytic family)."),
+    steps: int = typer.Option(2000, "--steps", min=1, help="Training steps."),
+    samples: int = typer.Option(256, "--samples", min=8, help="Rusinkiewicz samples per material per step."),
+    seed: int = typer.Option(0, "--seed"),
+    threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing prior in --out."),
+) -> None:
     """Train the BRDF prior (auto-decoder over analytic / MERL reflectances)."""
-    _not_built("pretrain-brdf", "factorize issue")
+    from stages import pretrain_brdf
+
+    m = pretrain_brdf.run({"out": str(out), "merl": str(merl) if merl else None, "steps": steps,
+                           "samples": samples, "seed": seed, "threads": threads, "force": force})
+    typer.echo(f"{out}: {len(m['training_data']['materials'])} materials, {steps} steps, "
+               f"final loss {m['final_loss_mean_last_100']:.4g}, {m['wall_s']} s")
+    for name, h in m["heldout_latent_fit"].items():
+        typer.echo(f"held-out {name}: tau RMSE {h['tau_rmse']:.3f}, rendered error mean "
+                   f"{100 * h['render_rel_err_mean']:.1f} % (max {100 * h['render_rel_err_max']:.1f} %)")
 
 
 def main() -> None:

@@ -6,7 +6,7 @@ p = x + r w with r <- r - relax * f(p) / lipschitz. r is the remaining distance 
 
 Start distance T (``start``):
 - ``None`` (ltrace default): where the ray leaves the bounding sphere |p| = ``sphere_radius``
-  (the object lies inside the unit sphere, so the march starts outside every surface);
+  = 1.05 (the object lies inside the unit sphere, so the march starts outside every surface);
 - a number s: T = s, the paper's official code (s = 0.5: "about out of the bounding sphere").
 
 Termination (the decision), ``rule``:
@@ -66,13 +66,13 @@ class LTraceParams:
     eps: float = 1e-4
     offset: float = 1e-3
     start: float | None = None
-    sphere_radius: float = 1.0
+    sphere_radius: float = 1.05
     relax: float = 1.0
     adaptive: float | None = None
     adaptive_cap: int = 1024
     lipschitz: float = 1.0
     radius: float = 0.02
-    delta: float = 0.1
+    delta: float = 0.3
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
