@@ -1,7 +1,8 @@
 """``ltrace evaluate``: dataset ground truth + relight artifacts (+ mesh, visibility) -> an ``eval``
 artifact of tables and plots.
 
-Methods: one per relight artifact (default every current one), labelled by the visibility
+Methods: one per relight artifact (default every current one), plus "NeuS" (the fitted
+surface's own radiance-field test renders, novel views only), labelled by the visibility
 method its factors were trained with, as the supplementary does ("Ours, LT" = L-Tracing,
 "Ours, VI" = volume integration, "Ours, mesh" = mesh ray casting; the relight version is
 appended when two share a label). Per method, on the relight's views (``ltcli.evaluation.scoring``):
@@ -90,47 +91,61 @@ def _gt_at(img: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     return out
 
 
+Bucket = tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]
+
+
+def _add(bucket: Bucket, pred: np.ndarray, gt: np.ndarray, alpha_full: np.ndarray, bg: np.ndarray,
+         composite_gt: bool = False) -> None:
+    """One (prediction, ground truth, mask) triple at the prediction's size, both on the background."""
+    alpha = _gt_at(alpha_full, pred.shape)
+    gt = _gt_at(gt, pred.shape)
+    bucket[0].append(scoring.composite(pred, alpha, bg))
+    bucket[1].append(scoring.composite(gt, alpha, bg) if composite_gt else gt)
+    bucket[2].append(alpha)
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("[bold]evaluate[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), transient=True)
+
+
 def _method_records(scene: str, method: str, rel: Artifact, ds: Dataset, lpips_net: str | None) -> list[Record]:
     """novel_view, albedo and relight records of one relight artifact."""
     views: list[View] = [ds.view(n) for n in rel.metrics["views"]]
     bg = ds.background
     probes = [q["name"] for q in rel.metrics["probes"]]
-    nv: tuple[list, list, list] = ([], [], [])
-    al: tuple[list, list, list] = ([], [], [])
-    rl: dict[str, tuple[list, list, list]] = {}
-    with Progress(TextColumn("[bold]evaluate[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), transient=True) as bar:
+    nv: Bucket = ([], [], [])
+    al: Bucket = ([], [], [])
+    rl: dict[str, Bucket] = {}
+    with _progress() as bar:
         task = bar.add_task(f"{method}: reading views", total=len(views))
         for v in views:
-            novel = exr.read_rgb_exr(rel.file(f"novel/{v.name}.exr"))
-            alpha = _gt_at(v.alpha(), novel.shape)
-            for bucket, pred, gt in ((nv, novel, v.rgb()), (al, exr.read_rgb_exr(rel.file(f"albedo/{v.name}.exr")),
-                                                             v.gt("albedo"))):
-                if gt is None:
-                    continue
-                gt = _gt_at(gt, novel.shape)
-                if bucket is al:
-                    gt = scoring.composite(gt, alpha, bg)
-                bucket[0].append(scoring.composite(pred, alpha, bg))
-                bucket[1].append(gt)
-                bucket[2].append(alpha)
+            alpha = v.alpha()
+            _add(nv, exr.read_rgb_exr(rel.file(f"novel/{v.name}.exr")), v.rgb(), alpha, bg)
+            gt_albedo = v.gt("albedo")
+            if gt_albedo is not None:
+                _add(al, exr.read_rgb_exr(rel.file(f"albedo/{v.name}.exr")), gt_albedo, alpha, bg, composite_gt=True)
             for probe in probes:
                 gt = v.relit(probe)
-                if gt is None:
-                    continue
-                pred = exr.read_rgb_exr(rel.file(f"relit/{probe}/{v.name}.exr"))
-                b = rl.setdefault(probe, ([], [], []))
-                b[0].append(scoring.composite(pred, alpha, bg))
-                b[1].append(_gt_at(gt, pred.shape))
-                b[2].append(alpha)
+                if gt is not None:
+                    _add(rl.setdefault(probe, ([], [], [])), exr.read_rgb_exr(rel.file(f"relit/{probe}/{v.name}.exr")),
+                         gt, alpha, bg)
             bar.advance(task)
-    recs: list[Record] = []
-    if nv[0]:
-        recs += scoring.image_set_records(scene, method, "novel_view", *nv, lpips_net=lpips_net)
+    recs = scoring.image_set_records(scene, method, "novel_view", *nv, lpips_net=lpips_net)
     if al[0]:
         recs += scoring.raw_aligned_records(scene, method, "albedo", *al, lpips_net=lpips_net)[0]
-    recs += scoring.relight_records(scene, method, rl, lpips_net=lpips_net)
-    return recs
+    return recs + scoring.relight_records(scene, method, rl, lpips_net=lpips_net)
+
+
+def _neus_records(scene: str, label: str, surface: Artifact, ds: Dataset, lpips_net: str | None) -> list[Record]:
+    """novel_view of the fitted NeuS radiance field itself (the surface's ``test/<view>.exr``),
+    the supplementary's "NeuS" row; nothing when the surface wrote no test renders."""
+    nv: Bucket = ([], [], [])
+    for v in ds.split("test"):
+        path = surface.path / "test" / f"{v.name}.exr"
+        if path.is_file():
+            _add(nv, exr.read_rgb_exr(path)[..., :3], v.rgb(), v.alpha(), ds.background)
+    return scoring.image_set_records(scene, label, "novel_view", *nv, lpips_net=lpips_net) if nv[0] else []
 
 
 def _time_records(scene: str, method: str, chain: dict[str, Artifact]) -> list[Record]:
@@ -213,6 +228,11 @@ def run(ws: Workspace, params: dict) -> Artifact:
                 else:
                     records += _artifact_records(scene, label, "visibility", chain.get("visibility"), VISIBILITY_KEYS)
                 records += _time_records(scene, label, chain)
+            surfaces = {c["surface"].ref: c["surface"] for c in map(lambda a: _chain(ws, a), rels) if "surface" in c}
+            for surf in surfaces.values():
+                label = "NeuS" if len(surfaces) == 1 else f"NeuS ({surf.version})"
+                neus = _neus_records(scene, label, surf, ds, lpips_net)
+                records += neus + (_time_records(scene, label, _chain(ws, surf)) if neus else [])
             records += _artifact_records(scene, "Ours", "geometry", mesh, GEOMETRY_KEYS)
             out = run.dir
             tables.write_report(out, records, f"ltrace evaluation: {scene}", {"scene": scene, "methods": methods})

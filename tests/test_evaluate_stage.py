@@ -42,13 +42,27 @@ def _scene(root):
                           preview=False)
 
 
-def _relight_artifact(ws, dataset, iters, novel_srgb, albedo_div, city_k):
+def _surface_artifact(ws, dataset, srgb):
+    """A surface artifact written by hand: NeuS test renders of one constant sRGB value."""
+    params = {"preset": "fast", "iters": 1, "batch_rays": 1, "seed": 0, "val_every": None, "test_views": 2,
+              "device": "cpu", "overrides": {}}
+    with ws.open_run("surface", params, inputs={"dataset": dataset}) as run:
+        (run.dir / "test").mkdir()
+        for v in ("test_000", "test_001"):
+            exr.write_rgb_exr(run.dir / "test" / f"{v}.exr", np.full((RES, RES, 3), srgb_to_linear(np.array(srgb)),
+                                                                      np.float32))
+        run.metrics.update({"test_psnr": None, "test_ssim": None, "iters": 1, "wall_s": 0.0})
+    return run.artifact
+
+
+def _relight_artifact(ws, dataset, iters, novel_srgb, albedo_div, city_k, surface=None):
     """A relight artifact written by hand: constant images with known errors."""
     views = ["test_000", "test_001"]
     params = {"probes": ["/probes/city.exr"], "rotate": 0.0, "exposure": "none", "views": "test", "olat": [],
               "olat_intensity": 200.0, "res": None, "lights": None, "method": "ltrace", "iters": iters,
               "filter": "sphere", "visibility_vs_gt": True}
-    with ws.open_run("relight", params, inputs={"dataset": dataset}) as run:
+    inputs = {"dataset": dataset} | ({"surface": surface} if surface is not None else {})
+    with ws.open_run("relight", params, inputs=inputs) as run:
         for v in views:
             for rel, val in ((f"novel/{v}", np.full(3, srgb_to_linear(np.array(novel_srgb)))),
                              (f"albedo/{v}", GT_ALBEDO / albedo_div), (f"relit/city/{v}", GT_CITY * city_k * RAMP)):
@@ -67,8 +81,11 @@ def test_evaluate_stage_tables_match_closed_forms(tmp_path):
     _scene(tmp_path / "scene")
     ws = Workspace(tmp_path / "ws")
     dataset = ingest.run(ws, {"path": str(tmp_path / "scene")})
-    _relight_artifact(ws, dataset, 20, novel_srgb=0.55, albedo_div=np.array([2.0, 1.0, 0.5]), city_k=1.0)
-    _relight_artifact(ws, dataset, 80, novel_srgb=0.6, albedo_div=np.array([1.0, 1.0, 1.0]), city_k=0.5)
+    surface = _surface_artifact(ws, dataset, 0.45)
+    _relight_artifact(ws, dataset, 20, novel_srgb=0.55, albedo_div=np.array([2.0, 1.0, 0.5]), city_k=1.0,
+                      surface=surface)
+    _relight_artifact(ws, dataset, 80, novel_srgb=0.6, albedo_div=np.array([1.0, 1.0, 1.0]), city_k=0.5,
+                      surface=surface)
     art = evaluate.run(ws, {"lpips": "none", "json": str(tmp_path / "records.json")})
     recs = tables.read_json(art.file("records.json"))
     assert tables.read_json(tmp_path / "records.json") == recs
@@ -76,6 +93,8 @@ def test_evaluate_stage_tables_match_closed_forms(tmp_path):
     # sRGB offset 0.05 / 0.1 on every foreground pixel: 20 log10(1/0.05) and 20 dB
     assert get[("Ours", "novel_view", "psnr")].value == pytest.approx(26.0206, abs=2e-3)
     assert get[("Ours (v002)", "novel_view", "psnr")].value == pytest.approx(20.0, abs=2e-3)
+    assert get[("NeuS", "novel_view", "psnr")].value == pytest.approx(26.0206, abs=2e-3)   # -0.05 in sRGB
+    assert ("NeuS", "time", "surface") in get and ("NeuS", "relight_raw", "psnr") not in get
     assert get[("Ours", "albedo_aligned", "psnr")].note == "scale=(2, 1, 0.5)"
     assert get[("Ours", "albedo_aligned", "psnr")].value > 60.0
     assert get[("Ours", "albedo_raw", "psnr")].value < 20.0
