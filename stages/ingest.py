@@ -194,25 +194,30 @@ def _write_payload(out: Path, scene: SourceScene, p: dict, metrics: dict,
     (out / "images").mkdir()
     show = set(np.unique(np.linspace(0, len(views) - 1, min(SHEET_VIEWS, len(views))).round().astype(int)).tolist())
 
-    def one(k: int) -> tuple[np.ndarray, np.ndarray | None]:
+    keep_masks = scene.normalization == "visual_hull"
+
+    def one(k: int) -> tuple[float, np.ndarray | None, np.ndarray | None]:
         rgba = load_view(views[k], views[k].camera, bg, ds)
         half = views[k].image.suffix.lower() in INTEGER_FORMATS
         exr.write_rgb_exr(out / "images" / f"{views[k].name}.exr", rgba, half=half, preview=False)
         write_preview(out / "images" / f"{views[k].name}.png", rgba[..., :3])   # composited: alpha adds nothing to look at
-        mask = np.round(rgba[..., 3] * 255).astype(np.uint8)
-        return mask, (_thumb(rgba) if k in show else None)
+        mask = rgba[..., 3].astype(np.float16) if keep_masks else None   # half: a quarter of the memory
+        return float(rgba[..., 3].mean()), mask, (_thumb(rgba) if k in show else None)
 
-    masks: list[np.ndarray] = []
+    masks: list[np.ndarray] = []          # coverage (H,W), kept only for the visual hull
+    coverage: list[float] = []
     tiles: list[tuple[str, np.ndarray]] = []
     with timer("images"), _progress() as bar, ThreadPoolExecutor(THREADS) as pool:
         task = bar.add_task(f"ingest {scene.format}: images", total=len(views))
-        for k, (mask, thumb) in enumerate(pool.map(one, range(len(views)))):
-            masks.append(mask)
+        for k, (cov, mask, thumb) in enumerate(pool.map(one, range(len(views)))):
+            coverage.append(cov)
+            if mask is not None:
+                masks.append(mask)
             if thumb is not None:
                 tiles.append((views[k].name, thumb))
             bar.advance(task)
     with timer("normalize"):
-        norm = _normalization(scene, cams, [m.astype(np.float32) / 255.0 for m in masks])
+        norm = _normalization(scene, cams, masks)
     ncams = [norm.camera(c) for c in cams]
     records = []
     gt_views = [k for k, v in enumerate(views) if v.gt or v.relit]
@@ -251,7 +256,7 @@ def _write_payload(out: Path, scene: SourceScene, p: dict, metrics: dict,
         "width": ncams[0].width, "height": ncams[0].height, "uniform_size": len(sizes) == 1,
         "distorted": any(c.distortion is not None for c in ncams),
         "normalization": norm.method, "scale": norm.scale,
-        "foreground_fraction": float(np.mean([m.mean() / 255.0 for m in masks])),
+        "foreground_fraction": float(np.mean(coverage)),
         "has_gt_mesh": scene.gt_mesh is not None, "has_gt_light": scene.gt_light is not None,
         "has_gt_probe": scene.gt_probe is not None,
         "has_gt_material": scene.gt_material is not None,
