@@ -99,6 +99,7 @@ def ingest_cmd(
                f"test {m['views_test']}), {m['width']}x{m['height']}, normalization {m['normalization']}")
     for note in m.get("notes", []):
         typer.echo(f"note: {note}")
+    typer.echo(f"contact sheet: {art.path / 'contact_sheet.png'}")
 
 
 @bench_app.command("ingest")

@@ -201,7 +201,7 @@ def _write_payload(out: Path, scene: SourceScene, p: dict, metrics: dict,
         half = views[k].image.suffix.lower() in INTEGER_FORMATS
         exr.write_rgb_exr(out / "images" / f"{views[k].name}.exr", rgba, half=half, preview=False)
         write_preview(out / "images" / f"{views[k].name}.png", rgba[..., :3])   # composited: alpha adds nothing to look at
-        mask = rgba[..., 3].astype(np.float16) if keep_masks else None   # half: a quarter of the memory
+        mask = rgba[..., 3].astype(np.float16) if keep_masks else None   # half the memory of float32
         return float(rgba[..., 3].mean()), mask, (_thumb(rgba) if k in show else None)
 
     masks: list[np.ndarray] = []          # coverage (H,W), kept only for the visual hull
