@@ -145,7 +145,7 @@ def test_builtin_calls_the_synth_library_or_says_it_is_missing(tmp_path, monkeyp
     assert art.params["path"] == "builtin:blocks" and art.metrics["format"] == "nerfactor"
 
 
-def test_truncated_and_mismatched_images_leave_no_artifact(tmp_path):
+def test_truncated_png_exr_and_mismatched_images_leave_no_artifact(tmp_path):
     src = make_blender(tmp_path / "b", {"train": 3})
     png = src / "train" / "r_1.png"
     png.write_bytes(png.read_bytes()[:60])
@@ -157,6 +157,13 @@ def test_truncated_and_mismatched_images_leave_no_artifact(tmp_path):
     with pytest.raises(LtraceError, match=f"is {SIZE + 4}x{SIZE}, expected {SIZE}x{SIZE}"):
         ingest.run(Workspace(tmp_path / "ws2"), {"path": str(src2)})
     assert _no_artifact(tmp_path / "ws2")
+    src3 = make_nerfactor(tmp_path / "n", {"train": 2})
+    exr.write_rgb_exr(src3 / "train_001" / "albedo.exr", np.full((SIZE, SIZE, 3), 0.5, np.float32), preview=False)
+    blob = (src3 / "train_001" / "albedo.exr").read_bytes()
+    (src3 / "train_001" / "albedo.exr").write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(LtraceError, match="albedo.exr"):
+        ingest.run(Workspace(tmp_path / "ws3"), {"path": str(src3)})
+    assert _no_artifact(tmp_path / "ws3")
 
 
 @pytest.mark.parametrize("params, msg", [
