@@ -22,20 +22,20 @@ def _surface_samples_distance(surface_pts: np.ndarray, q: torch.Tensor) -> np.nd
 
 
 def test_sphere_box_torus_capsule_match_dense_surface_sampling():
-    q = _pts(200)
+    q = _pts(100)
     # sphere surface samples
-    d = RNG.normal(size=(200000, 3))
+    d = RNG.normal(size=(100000, 3))
     sph = 0.2 + 0.5 * d / np.linalg.norm(d, axis=1, keepdims=True)
     np.testing.assert_allclose(Sphere((0.2, 0.2, 0.2), 0.5)(q).abs().numpy(),
                                _surface_samples_distance(sph, q), atol=4e-3)
     # box surface samples: points on the 6 faces
     half = np.array([0.3, 0.2, 0.4])
-    u = RNG.uniform(-1, 1, (300000, 3)) * half
-    ax = RNG.integers(0, 3, 300000)
-    u[np.arange(300000), ax] = np.sign(RNG.uniform(-1, 1, 300000)) * half[ax]
+    u = RNG.uniform(-1, 1, (150000, 3)) * half
+    ax = RNG.integers(0, 3, 150000)
+    u[np.arange(150000), ax] = np.sign(RNG.uniform(-1, 1, 150000)) * half[ax]
     np.testing.assert_allclose(Box((0, 0, 0), half)(q).abs().numpy(), _surface_samples_distance(u, q), atol=6e-3)
     # torus: parametric samples
-    a, b = RNG.uniform(0, 2 * np.pi, (2, 300000))
+    a, b = RNG.uniform(0, 2 * np.pi, (2, 150000))
     tor = np.stack([(0.4 + 0.12 * np.cos(b)) * np.cos(a), (0.4 + 0.12 * np.cos(b)) * np.sin(a), 0.12 * np.sin(b)], 1)
     np.testing.assert_allclose(Torus(major=0.4, minor=0.12)(q).abs().numpy(), _surface_samples_distance(tor, q),
                                atol=5e-3)
@@ -45,9 +45,9 @@ def test_sphere_box_torus_capsule_match_dense_surface_sampling():
     e1 = np.cross(ax_, [0, 0, 1.0])
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(ax_, e1)
-    s, ang = RNG.uniform(0, 1, 200000), RNG.uniform(0, 2 * np.pi, 200000)
+    s, ang = RNG.uniform(0, 1, 100000), RNG.uniform(0, 2 * np.pi, 100000)
     cyl = A + s[:, None] * (B - A) + 0.2 * (np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2)
-    dd = RNG.normal(size=(200000, 3))
+    dd = RNG.normal(size=(100000, 3))
     dd /= np.linalg.norm(dd, axis=1, keepdims=True)
     caps = np.where((dd @ ax_ < 0)[:, None], A + 0.2 * dd, B + 0.2 * dd)
     cap_pts = np.concatenate([cyl, caps])

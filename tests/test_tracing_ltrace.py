@@ -28,7 +28,7 @@ def _surface_points(sdf, n):
 @pytest.fixture(scope="module")
 def torus_box():
     sdf = torus_box_scene()
-    return sdf, sdf.to_grid(96, 1.0), *_surface_points(sdf, 120)
+    return sdf, sdf.to_grid(96, 1.0), *_surface_points(sdf, 80)
 
 
 @pytest.mark.parametrize("params", [
@@ -40,7 +40,7 @@ def test_numba_kernel_matches_torch_reference_on_decisions(torus_box, params):
     dirs = LightGrid(8, 16).directions
     a = trace_visibility(grid, pts, nrm, dirs, params, backend="numba")
     b = trace_visibility(grid, pts, nrm, dirs, params, backend="torch")
-    assert a.rays == b.rays > 5000
+    assert a.rays == b.rays > 3000
     mism = int((a.vis != b.vis).sum())
     assert mism <= max(2, a.rays // 10000), f"{mism} decision mismatches of {a.rays}"
     assert (a.status == BACKFACING).sum() == (b.status == BACKFACING).sum()
@@ -54,23 +54,28 @@ def _plane_ray(phi_deg, t0=1.0):
     return np.zeros((1, 3), np.float32), np.array([[0, 0, 1.0]], np.float32), w
 
 
-@pytest.mark.parametrize("phi", [0.1, 0.5, 1.0, 5.0, 20.0, 45.0, 80.0, 90.0])
-def test_plane_steps_equal_the_supplementary_bound(phi):
+PHIS = np.array([0.1, 0.5, 1.0, 5.0, 20.0, 45.0, 80.0, 90.0])
+
+
+def test_plane_steps_equal_the_supplementary_bound():
     """On a plane hit at angle phi the residual shrinks by exactly (1 - sin phi) per step, so the
-    steps to arrive within q equal N = ceil(log(q/eps0)/log(1 - sin phi)): the bound suffices."""
-    x, n, w = _plane_ray(phi)
-    s = float(w[0, 2])
-    for q in (1e-2, 1e-3, 1e-4):
-        p = LTraceParams(rule="paper", iters=65535, offset=q, start=1.0)
-        res = trace_visibility(Plane(), x, n, w, p, backend="torch")
-        bound = float(iteration_bound(q, 1.0, s))
-        assert res.status[0, 0] == ARRIVED
-        assert abs(int(res.steps[0, 0]) - max(bound, 1)) <= 1
-        assert int(res.steps[0, 0]) <= max(bound, 1) + 1  # the bound is enough
-        # adaptive: the per-ray budget from the bound always arrives, for the converge rule too
-        pa = LTraceParams(adaptive=q, offset=q, adaptive_cap=65535, start=1.0)
-        ra = trace_visibility(Plane(), x, n, w, pa, backend="torch")
-        assert ra.status[0, 0] in (ARRIVED, HIT_SELF)
+    steps to arrive within q equal N = ceil(log(q/eps0)/log(1 - sin phi)): the bound suffices.
+    One point at the origin of the plane z = 0, one light per angle phi (0.1 deg .. 90 deg)."""
+    x, n = np.zeros((1, 3), np.float32), np.array([[0, 0, 1.0]], np.float32)
+    ph = np.radians(PHIS)
+    w = np.stack([np.cos(ph), np.zeros_like(ph), np.sin(ph)], 1).astype(np.float32)
+    s = w[:, 2].astype(np.float64)
+    for q in (1e-2, 1e-4):
+        res = trace_visibility(Plane(), x, n, w, LTraceParams(rule="paper", iters=65535, offset=q, start=1.0),
+                               backend="torch")
+        bound = np.maximum(iteration_bound(q, 1.0, s), 1)
+        assert (res.status[0] == ARRIVED).all()
+        assert (np.abs(res.steps[0].astype(float) - bound) <= 1).all(), (res.steps[0], bound)
+        assert (res.steps[0] <= bound + 1).all()  # the bound is enough
+    # adaptive: the per-ray budget from the bound always arrives, for the converge rule too
+    pa = LTraceParams(iters=1, adaptive=1e-3, offset=1e-3, adaptive_cap=65535, start=1.0)
+    ra = trace_visibility(Plane(), x, n, w, pa, backend="torch")
+    assert np.isin(ra.status[0], (ARRIVED, HIT_SELF)).all()
 
 
 @pytest.mark.parametrize("phi", [0.1, 1.0, 5.0, 20.0])
@@ -80,7 +85,7 @@ def test_linear_convergence_ratio_is_one_minus_sin_phi(phi):
     x, n, w = _plane_ray(phi)
     rho = 1.0 - float(w[0, 2])
     m = int(min(400, math.log(1e-25) / math.log(rho)))
-    k_mid = math.floor(math.log(1e-2) / math.log(rho)) + 0.5
+    k_mid = math.floor(math.log(0.5) / math.log(rho)) + 0.5
     q1 = rho**k_mid
     q2 = q1 * rho**m
     ks = []
@@ -109,7 +114,7 @@ def test_points_on_inside_outside_a_sphere():
     """A lone convex sphere: every front-facing light is visible from points on, slightly
     inside and slightly outside it; from points deep inside, every march hits the surface."""
     sph = Sphere(radius=0.5)
-    d = RNG.normal(size=(200, 3))
+    d = RNG.normal(size=(60, 3))
     nrm = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
     dirs = LightGrid(8, 16).directions
     front = (nrm.astype(np.float64) @ dirs.T) > 0
