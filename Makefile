@@ -38,3 +38,8 @@ eval: setup
 
 clean:
 	rm -rf runs reports/cache .pytest_cache
+
+# README "Built-in scenes" contact sheets (docs/scenes/<scene>.png, each < 150 KB).
+.PHONY: scenes-readme
+scenes-readme: setup
+	$(PY) -m ltcli.synth.sheet docs/scenes $(LTRACE_DATA)/probes/blender_studiolights

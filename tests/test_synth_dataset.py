@@ -172,3 +172,16 @@ def test_ensure_builtin_caches_by_options(tmp_path, monkeypatch):
     assert cache.ensure_builtin("glossy", **kw) == a and (a / "synth.json").stat().st_mtime_ns == stamp
     b = cache.ensure_builtin("glossy", **{**kw, "seed": 1})
     assert b != a and (b / "synth.json").is_file()
+
+
+def test_contact_sheet_tiles_are_the_views(datasets, tmp_path):
+    from ltcli.synth.sheet import BACKGROUND, GAP, contact_sheet
+
+    root = datasets["glossy"]
+    contact_sheet(root, tmp_path / "sheet.png")
+    sheet = images.read_image(tmp_path / "sheet.png")
+    assert sheet.shape == (2 * RES + 3 * GAP, 6 * RES + 7 * GAP, 3)
+    view = images.read_image(root / "train_000" / "rgba.png")
+    a = view[..., 3:]
+    expected = images.linear_to_srgb(a * images.srgb_to_linear(view[..., :3]) + (1 - a) * BACKGROUND)
+    assert np.abs(sheet[GAP:GAP + RES, GAP:GAP + RES] - expected).max() <= 1 / 255 + 1e-6

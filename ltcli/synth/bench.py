@@ -58,9 +58,8 @@ def bench_synth(*, scene: str, views: int, eval_views: int, res: int, spp: int,
     rows = [_run_variant(v, options) for v in variants]
     n_probes = len(rows[0].get("test_probes", [])) if rows else 0
     table = Table(title=f"ltrace bench synth: {scene}, {views} train + {eval_views} val + {eval_views} test views, "
-                        f"{res}x{res}, {spp} spp, {n_probes} test probes, 4 OLAT (target <= {TARGET_S:.0f} s)")
-    for col in ("variant", "renders", "wall s", "setup s", "train views s", "test probes s", "OLAT s",
-                "ms / render", "target"):
+                        f"{res}x{res}, {spp} spp, {n_probes} test probes, 4 OLAT; seconds (target <= {TARGET_S:.0f} s)")
+    for col in ("variant", "renders", "wall s", "setup", "train", "relit", "OLAT", "ms/render", "target"):
         table.add_column(col, justify="right")
     for r in rows:
         if "error" in r:
