@@ -128,15 +128,19 @@ def test_gt_mesh_silhouette_matches_alpha(datasets, name):
 
 
 def test_direct_only_and_user_mesh(tmp_path):
-    """A closed user mesh (written here, Y-up) is normalized into the unit sphere and rendered
-    with one bounce; its gt mesh is the normalized one."""
+    """A closed user mesh (written here, Y-up) under a user probe is normalized into the unit
+    sphere and rendered with one bounce; its gt mesh is the normalized one, gt light the probe."""
     src = trimesh.creation.box([2.0, 4.0, 1.0])
     src.apply_translation([5.0, 7.0, -3.0])
     src.export(tmp_path / "box.obj")
+    probe = np.ones((32, 64, 3), np.float32) * np.array([0.2, 0.4, 0.6], np.float32)
+    exr.write_rgb_exr(tmp_path / "flat.exr", probe, preview=False)
     out = synthesize(tmp_path / "ds", SynthOptions(scene=None, mesh=str(tmp_path / "box.obj"), views=2, eval_views=1,
-                                                   res=16, spp=4, olat=0, direct_only=True), progress=False)
+                                                   res=16, spp=4, olat=0, direct_only=True,
+                                                   probe=str(tmp_path / "flat.exr")), progress=False)
     info = json.loads((out / "synth.json").read_text())
-    assert info["max_depth"] == 2 and info["watertight"] and info["scene"] == "box"
+    assert info["max_depth"] == 2 and info["watertight"] and info["scene"] == "box" and info["envmap"] == "flat"
+    assert np.allclose(exr.read_rgb_exr(out / "gt" / "light_16x32.exr"), [0.2, 0.4, 0.6], atol=1e-6)
     m = trimesh.load(out / "gt" / "mesh.ply", process=False)
     assert np.linalg.norm(m.vertices, axis=1).max() == pytest.approx(scenes.RADIUS, rel=1e-5)
     ext = m.bounds[1] - m.bounds[0]
@@ -185,3 +189,19 @@ def test_contact_sheet_tiles_are_the_views(datasets, tmp_path):
     a = view[..., 3:]
     expected = images.linear_to_srgb(a * images.srgb_to_linear(view[..., :3]) + (1 - a) * BACKGROUND)
     assert np.abs(sheet[GAP:GAP + RES, GAP:GAP + RES] - expected).max() <= 1 / 255 + 1e-6
+
+
+BUNNY = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "meshes" / "stanford-bunny.obj"
+
+
+@pytest.mark.data
+@pytest.mark.skipif(not BUNNY.is_file(), reason="needs ../shared/data/meshes/stanford-bunny.obj")
+def test_open_scanned_mesh_renders_and_says_it_is_open(tmp_path):
+    """The Stanford bunny is open at its base: it is rendered anyway and recorded as not watertight."""
+    out = synthesize(tmp_path / "bunny", SynthOptions(scene=None, mesh=str(BUNNY), views=1, eval_views=1, res=16,
+                                                      spp=4, olat=0), progress=False)
+    info = json.loads((out / "synth.json").read_text())
+    assert info["watertight"] is False
+    m = trimesh.load(out / "gt" / "mesh.ply", process=False)
+    assert np.linalg.norm(m.vertices, axis=1).max() == pytest.approx(scenes.RADIUS, rel=1e-5)
+    assert images.read_image(out / "train_000" / "rgba.png")[..., 3].max() == 1.0
