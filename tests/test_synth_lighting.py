@@ -108,3 +108,31 @@ def test_white_furnace_sphere_renders_rho_times_L():
     # coverage-weighted at the silhouette: premultiplied radiance = alpha * rho * L
     edge = (frame.alpha > 0.2) & (frame.alpha < 0.8)
     assert np.abs(frame.rgb[edge].mean(1) / frame.alpha[edge] - expected).mean() < 0.05 * expected
+
+
+def test_scalar_variant_renders_the_same_closed_form():
+    """The fallback variant (what a machine without libLLVM >= 17 gets) passes the furnace test
+    too; it runs in a child process because the variant is chosen once per process."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, trimesh\n"
+        "from ltcli.synth import sky\n"
+        "from ltcli.synth.geometry import Part\n"
+        "from ltcli.synth.render import Renderer\n"
+        "from ltcli.synth.views import View, look_at\n"
+        "m = trimesh.creation.icosphere(4, radius=0.5)\n"
+        "p = Part('s', m.vertices, m.faces, np.full((len(m.vertices), 3), 0.6), bsdf='diffuse', smooth=True)\n"
+        "r = Renderer([p], spp=16)\n"
+        "f = r.render(View('v', 'test', look_at(np.array([1.0, -2.5, 1.2])), 24), sky.constant_probe(1.5), aovs=True)\n"
+        "inside = f.alpha > 0.999\n"
+        "print(r.mi.variant(), f.rgb[inside].mean(), (f.albedo[f.aov_alpha > 0.999]).mean())\n"
+    )
+    env = dict(os.environ, LTRACE_MI_VARIANT="scalar_rgb")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    variant, mean, albedo = out.stdout.split()
+    assert variant == "scalar_rgb"
+    assert float(mean) == pytest.approx(0.9, rel=0.02) and float(albedo) == pytest.approx(0.6, abs=1e-5)
