@@ -420,8 +420,8 @@ def relight_cmd(
     olat_intensity: float = typer.Option(200.0, "--olat-intensity", help="Radiance of an OLAT texel."),
     res: Optional[int] = typer.Option(None, "--res", help="Longest image side in pixels (integer downscale of the views)."),
     lights: Optional[str] = typer.Option(None, "--lights", help="Light grid HxW for the probes (default: the factors' grid)."),
-    method: str = typer.Option("ltrace", "--method", help="Shadow rays: ltrace (L-Tracing), mesh (Embree on the extracted mesh) or volume (NeuS integration)."),
-    iters: int = typer.Option(20, "--iters", help="L-Tracing steps per shadow ray."),
+    method: Optional[str] = typer.Option(None, "--method", help="Shadow rays: ltrace, mesh or volume (default: as the factors' visibility)."),
+    iters: Optional[int] = typer.Option(None, "--iters", help="L-Tracing steps per shadow ray (default: as the visibility)."),
     from_: Optional[str] = typer.Option(None, "--from", help="Factors version, e.g. factors/v002 (default: newest current)."),
     force: bool = ForceOpt,
 ) -> None:

@@ -9,7 +9,7 @@ from ltcli.lights import LightGrid
 from ltcli.relight.exposure import exposure_scales
 from ltcli.relight.job import RelightJob, run_job
 from ltcli.relight.probe import prepare_probe
-from ltcli.relight.views import constant_material, ltrace_visibility
+from ltcli.relight.views import constant_material, ltrace_visibility, sdf_hits
 from ltcli.sdf.analytic import Sphere
 from ltcli.tracing.params import LTraceParams
 from test_relight_views import _camera
@@ -29,7 +29,7 @@ def test_relight_job_writes_every_view_probe_and_olat_with_closed_form_values(tm
                              np.full((grid.n, 3), 0.5, np.float32))
     sdf = Sphere(radius=0.5)
     job = RelightJob(views=[("a", _camera([2.5, 0, 0.3], res=64)), ("b", _camera([0, -2.5, 0.8], res=64))],
-                     hits_sdf=sdf, visibility=ltrace_visibility(sdf, LTraceParams()),
+                     hits=sdf_hits(sdf), visibility=ltrace_visibility(sdf, LTraceParams()),
                      material=constant_material(rho), learned=learned, train_grid=train, grid=grid,
                      probes=[probe], scales=scales, olat=[grid.w + 2], olat_intensity=100.0, res=32,
                      background=np.ones(3, np.float32))

@@ -99,3 +99,21 @@ def test_sphere_over_floor_casts_its_shadow_under_a_zenith_olat(method, tol):
     assert under.sum() > 3 and far.sum() > 30
     assert np.all(img[under] <= tol * lit)
     np.testing.assert_allclose(img[far], lit, rtol=tol)
+
+
+def test_reference_visibility_tolerates_points_slightly_inside_the_mesh():
+    # Hits pushed 5e-3 inside the reference mesh: rays leaving x hit its own surface (all dark),
+    # rays cast toward x from outside with a tolerance give the visibility of the true points.
+    from ltcli.relight.views import mesh_reference_visibility
+
+    mesh = _scene_mesh()
+    sdf = Union(Box(center=(0.0, 0.0, -0.05), half=(0.7, 0.7, 0.05)), Sphere(center=(0.0, 0.0, 0.35), radius=0.25))
+    hits = view_hits(sdf, _camera([1.6, 0.4, 1.4], res=24, fov_deg=45.0))
+    dirs = LightGrid(8, 16).directions.astype(np.float32)
+    exact = mesh_visibility_fn(mesh)(hits.points, hits.normals, dirs)
+    inside = hits.points - 5e-3 * hits.normals
+    naive = mesh_visibility_fn(mesh)(inside, hits.normals, dirs)
+    tolerant = mesh_reference_visibility(mesh)(inside, hits.normals, dirs)
+    front = (hits.normals @ dirs.T) > 0
+    assert (naive[front] == exact[front]).mean() < 0.6
+    assert (tolerant[front] == exact[front]).mean() > 0.99

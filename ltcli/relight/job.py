@@ -24,21 +24,23 @@ from ltcli.lights import LightGrid
 from ltcli.relight.exposure import mean_luma
 from ltcli.relight.probe import PreparedProbe, olat_light
 from ltcli.relight.sheet import contact_sheet, probe_swatch
-from ltcli.relight.views import Material, VisibilityFn, render_view, view_hits
-from ltcli.sdf.base import SDF
+from ltcli.relight.views import HitsFn, Material, ViewHits, VisibilityFn, render_view
 
 
 @dataclass
 class RelightJob:
-    """Everything one relight run needs. ``views``: (name, camera) at the dataset size; ``learned``:
+    """Everything one relight run needs. ``views``: (name, camera) at the dataset size; ``hits``:
+    how a view's surface points are found; ``visibility``: the shadow rays; ``learned``:
     (train_grid.n, 3) learned light; ``probes`` prepared on ``grid`` with one exposure scale each;
     ``olat``: texel indices of ``grid`` lit at ``olat_intensity``; ``res``: longest image side in
     pixels (rendered at the size divided by the nearest integer), None = full size;
     ``background``: (3,) linear colour of pixels off the surface; ``reference``: exact visibility
-    (e.g. Embree on the ground-truth mesh) to measure the shadow rays against, or None."""
+    (e.g. Embree on the ground-truth mesh) to measure the shadow rays against, or None;
+    ``stored(name, camera, train_grid)``: a view's hits and visibility already traced on the
+    training grid (``ltcli.relight.stored``), or None to trace."""
 
     views: list[tuple[str, Camera]]
-    hits_sdf: SDF
+    hits: HitsFn
     visibility: VisibilityFn | None
     material: Material
     learned: np.ndarray
@@ -51,6 +53,7 @@ class RelightJob:
     res: int | None = None
     background: np.ndarray = field(default_factory=lambda: np.ones(3, np.float32))
     reference: VisibilityFn | None = None
+    stored: Callable[[str, Camera, LightGrid], tuple[ViewHits, np.ndarray] | None] | None = None
 
 
 def write_image(path: Path, img: np.ndarray) -> None:
@@ -77,7 +80,7 @@ def run_job(job: RelightJob, out: Path,
     lights = ([job.learned] if same_grid else []) + probe_lights + \
         [olat_light(job.grid, k, job.olat_intensity) for k in job.olat]
     rows: list[list[np.ndarray]] = []
-    hit_pixels, n_div = 0, 1
+    hit_pixels, n_div, stored_views = 0, 1, 0
     counts: dict[str, int] = {}
     t0 = time.perf_counter()
     with Progress(TextColumn("[bold]relight[/] {task.description}"), BarColumn(), MofNCompleteColumn(),
@@ -88,18 +91,20 @@ def run_job(job: RelightJob, out: Path,
             cam = cam.scaled(1.0 / n_div) if n_div > 1 else cam
             bar.update(task, description=f"{name}: surface hits")
             with timer("hits"):
-                hits = view_hits(job.hits_sdf, cam)
+                st = job.stored(name, cam, job.train_grid) if job.stored is not None else None
+                hits, vis_train = st if st is not None else (job.hits(name, cam), None)
+            stored_views += st is not None
             hit_pixels += int(hits.pixel.shape[0])
             bar.update(task, description=f"{name}: shadow rays + shading")
             with timer("render"):
                 r = render_view(hits, job.material, lights, job.grid, job.visibility, job.background,
-                                reference=job.reference)
+                                reference=job.reference, stored_vis=vis_train if same_grid else None)
                 for k, c in r.vis_counts.items():
                     counts[k] = counts.get(k, 0) + c
                 images = r.images
                 if not same_grid:
                     images = render_view(hits, job.material, [job.learned], job.train_grid, job.visibility,
-                                         job.background).images + images
+                                         job.background, stored_vis=vis_train).images + images
             with timer("write"):
                 write_image(out / "novel" / f"{name}.exr", images[0])
                 write_image(out / "albedo" / f"{name}.exr", r.albedo)
@@ -130,4 +135,5 @@ def run_job(job: RelightJob, out: Path,
         "learned_light_mean_luma": mean_luma(job.learned, job.train_grid),
         "seconds_per_view": (time.perf_counter() - t0) / max(len(job.views), 1),
         "downscale": n_div,
+        "views_from_visibility": stored_views,
     }

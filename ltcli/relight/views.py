@@ -23,7 +23,8 @@ from ltcli.sdf.base import SDF
 from ltcli.tracing.camera import trace_surface
 from ltcli.tracing.ltrace import trace_visibility
 from ltcli.tracing.mesh import MeshCaster, mesh_visibility
-from ltcli.tracing.params import LTraceParams
+from ltcli.tracing.pairs import front_facing_cos
+from ltcli.tracing.params import LTraceParams, start_distances
 from ltcli.tracing.volume import VolumeParams, volume_visibility
 
 #: points (P, 3) -> (albedo (P, 3) linear in [0, 1], f_spec at pairs or None for a matte surface)
@@ -62,6 +63,30 @@ def view_hits(sdf: SDF, cam: Camera, *, radius: float = 1.0, max_steps: int = 25
     return ViewHits(cam.height, cam.width, idx.astype(np.int64), pts[idx], nrm[idx], -d[idx].astype(np.float32))
 
 
+#: (view name, camera) -> the view's surface hits
+HitsFn = Callable[[str, Camera], ViewHits]
+
+
+def sdf_hits(sdf: SDF) -> HitsFn:
+    """Camera hits by sphere tracing ``sdf`` (``view_hits``)."""
+    return lambda name, cam: view_hits(sdf, cam)
+
+
+def mesh_hits(caster: MeshCaster) -> HitsFn:
+    """Camera hits as Embree first hits on a mesh, normals the face normals turned toward the camera."""
+
+    def fn(name: str, cam: Camera) -> ViewHits:
+        o, d = camera_rays(cam)
+        hit, t, face = caster.first_hit(o, d)
+        idx = np.flatnonzero(hit)
+        pts = (o[idx] + t[idx, None] * d[idx]).astype(np.float32)
+        fn_ = caster.mesh.face_normals[face[idx]]
+        nrm = np.where(((fn_ * d[idx]).sum(1) > 0)[:, None], -fn_, fn_).astype(np.float32)
+        return ViewHits(cam.height, cam.width, idx.astype(np.int64), pts, nrm, -d[idx].astype(np.float32))
+
+    return fn
+
+
 def ltrace_visibility(sdf: SDF, params: LTraceParams, backend: str = "auto") -> VisibilityFn:
     """L-Tracing (``ltcli.tracing.ltrace.trace_visibility``) as a VisibilityFn (binary V)."""
 
@@ -77,6 +102,29 @@ def mesh_visibility_fn(mesh: trimesh.Trimesh) -> VisibilityFn:
 
     def fn(points: np.ndarray, normals: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         return mesh_visibility(caster, points, normals, dirs).vis.astype(np.float32)
+
+    return fn
+
+
+def mesh_reference_visibility(mesh: trimesh.Trimesh, tolerance: float = 0.01, radius: float = 1.1) -> VisibilityFn:
+    """Exact visibility on a reference mesh for points that lie only *near* it (hits on a fitted
+    or baked surface): a ray from outside, x + T w with T where it leaves the sphere of
+    ``radius``, cast toward x; visible iff it reaches x's neighbourhood first: no hit, or a first
+    hit at most ``tolerance`` above x's tangent plane ((T - t) (n . w) <= tolerance, scene
+    units). A shadow ray leaving x itself hits the reference's surface at once whenever x sits a
+    little inside it (7.6 % of the pairs of a 48^3 baked icosphere at 32 px, measured)."""
+    caster = MeshCaster(mesh)
+    params = LTraceParams(sphere_radius=radius)
+
+    def fn(points: np.ndarray, normals: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        out = np.zeros((points.shape[0], dirs.shape[0]), np.float32)
+        cos_all = front_facing_cos(normals, dirs)
+        pi, li = np.nonzero(cos_all > 0)
+        cos = cos_all[pi, li]
+        start = start_distances(points[pi], dirs[li], params)
+        hit, t, _ = caster.first_hit(points[pi] + start[:, None] * dirs[li], -dirs[li])
+        out[pi, li] = (~hit | ((start - t) * cos <= tolerance)).astype(np.float32)
+        return out
 
     return fn
 
@@ -108,11 +156,15 @@ class ViewRender:
 @torch.no_grad()
 def render_view(hits: ViewHits, material: Material, lights: Sequence[np.ndarray], grid: LightGrid,
                 visibility: VisibilityFn | None, background: np.ndarray, chunk: int = 16384,
-                progress: Callable[[int], None] | None = None, reference: VisibilityFn | None = None) -> ViewRender:
+                progress: Callable[[int], None] | None = None, reference: VisibilityFn | None = None,
+                stored_vis: np.ndarray | None = None) -> ViewRender:
     """Shade the hits of one view under every light ((L, 3) each on ``grid``); ``visibility`` None
     means every light is visible (a convex object). ``progress(n)`` after each chunk of n hits.
     ``reference`` (e.g. exact ray casting on a ground-truth mesh) is traced at the same pairs and
-    compared with ``visibility`` (``ViewRender.vis_counts``)."""
+    compared with ``visibility`` (``ViewRender.vis_counts``). ``stored_vis`` (P, L): visibility
+    already traced for these hits (a visibility artifact's maps), used instead of ``visibility``."""
+    if stored_vis is not None and stored_vis.shape != (hits.pixel.shape[0], grid.n):
+        raise ValueError(f"stored visibility {stored_vis.shape} does not match ({hits.pixel.shape[0]}, {grid.n})")
     n_px = hits.height * hits.width
     bg = np.asarray(background, np.float32).reshape(1, 3)
     outs = [np.repeat(bg, n_px, axis=0) for _ in lights]
@@ -126,8 +178,8 @@ def render_view(hits: ViewHits, material: Material, lights: Sequence[np.ndarray]
         p, n, wo = (torch.from_numpy(a[sl]) for a in (hits.points, hits.normals, hits.view_dirs))
         vis = None
         front = (hits.normals[sl] @ dirs.T) > 0
-        if visibility is not None:
-            v = visibility(hits.points[sl], hits.normals[sl], dirs)
+        if stored_vis is not None or visibility is not None:
+            v = stored_vis[sl] if stored_vis is not None else visibility(hits.points[sl], hits.normals[sl], dirs)
             vis = torch.from_numpy(np.ascontiguousarray(v, np.float32))
             mean_vis[hits.pixel[sl]] = (v * front).sum(1) / np.maximum(front.sum(1), 1)
         else:
