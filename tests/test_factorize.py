@@ -1,0 +1,113 @@
+"""Factorization on the oracle scene (tests/factorize_oracle.py): exact geometry and visibility,
+a known light, Lambertian albedo, radiance from the shading integral."""
+
+import math
+
+import pytest
+import torch
+
+from factorize_oracle import oracle_samples, true_albedo
+from ltcli.factorize.evaluate import light_correlation, light_support
+from ltcli.factorize.losses import light_tv, linear_to_srgb_t
+from ltcli.factorize.models import ALBEDO_MAX, ALBEDO_MIN, GGXSpec, LightParam
+from ltcli.factorize.train import FactorizeConfig, fit, predict
+from ltcli.io.images import linear_to_srgb
+from ltcli.lights import LightGrid
+from ltcli.metrics.image import align_per_channel, psnr
+
+GRID = LightGrid(16, 32)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return oracle_samples(GRID, n_sphere=2000, n_disk=1500)
+
+
+def _psnr(a: torch.Tensor, b: torch.Tensor) -> float:
+    return psnr(a[:, None].numpy(), b[:, None].numpy())
+
+
+def test_known_light_recovers_albedo_exactly(scene):
+    """With the light given (NeRFactor's gtlight variant) the problem is well posed: albedo
+    must come back without any alignment; 300 steps x 512 rays reach ~55 dB (stated: >= 35)."""
+    samples, light = scene
+    res = fit(samples, GRID, FactorizeConfig(brdf="lambert", iters=300, rays=512), fixed_light=light)
+    out = predict(res.model, samples)
+    assert _psnr(out["albedo"], true_albedo(samples.points)) >= 35.0
+    assert _psnr(out["rgb"], samples.rgb) >= 40.0
+    torch.testing.assert_close(res.model.light().detach(), light)     # not optimized
+
+
+def test_joint_factorization_recovers_albedo_and_light(scene):
+    """Albedo and light together. Albedo x light is ambiguous up to a per-channel scale (hence
+    the aligned PSNR) and, beyond it, up to what the smoothness prior rules out: with the
+    paper's weights (0.005, jitter 0.01) this scene gives ~20 dB, with albedo smoothness 0.05 and
+    jitter 0.05 (scene units) ~37 dB (measured, 2 seeds). The light is pinned only through
+    cosine-weighted, shadowed sums, so its texel-level correlation is ~0.65 (stated: >= 0.5),
+    against ~0 for a constant or random light."""
+    samples, light = scene
+    cfg = FactorizeConfig(brdf="lambert", iters=300, rays=512, albedo_smooth=0.05, jitter_std=0.05)
+    res = fit(samples, GRID, cfg)
+    out = predict(res.model, samples)
+    truth = true_albedo(samples.points)
+    al = align_per_channel([out["albedo"][:, None].numpy()], [truth[:, None].numpy()], [None])
+    assert psnr(al.aligned[0], truth[:, None].numpy()) >= 30.0
+    assert _psnr(out["rgb"], samples.rgb) >= 33.0
+    learned = res.model.light().detach()
+    assert (learned >= 0).all()
+    assert light_correlation(learned, light, light_support(samples, GRID)) >= 0.5
+    assert res.history["rgb"][-1] < 0.05 * res.history["rgb"][0]
+
+
+def test_albedo_range_and_light_projection():
+    from ltcli.factorize.models import AlbedoNet
+
+    net = AlbedoNet()
+    with torch.no_grad():
+        net.net.mlp.head.bias.fill_(50.0)
+    assert net(torch.zeros(4, 3)).max().item() == pytest.approx(ALBEDO_MAX)
+    with torch.no_grad():
+        net.net.mlp.head.bias.fill_(-50.0)
+    assert net(torch.zeros(4, 3)).min().item() == pytest.approx(ALBEDO_MIN)
+    lp = LightParam(8, 1.0)
+    with torch.no_grad():
+        lp.value[0] = -3.0
+    lp.project()
+    assert (lp() >= 0).all() and lp()[1, 0].item() == 1.0
+
+
+def test_ggx_params_in_range_and_initialized():
+    spec = GGXSpec(init_alpha=0.3, init_f0=0.04)
+    p = spec.params(torch.zeros(5, 3))
+    assert ((p[:, 0] >= 0.02) & (p[:, 0] <= 1.0)).all() and ((p[:, 1] >= 0) & (p[:, 1] <= 1)).all()
+    # untrained net output near the head bias: close to the requested start
+    assert abs(p[:, 1].mean().item() - 0.04) < 0.05
+
+
+def test_srgb_twin_and_light_tv_closed_forms():
+    x = torch.linspace(0, 1, 1001, dtype=torch.float64)
+    torch.testing.assert_close(linear_to_srgb_t(x), torch.as_tensor(linear_to_srgb(x.numpy())))
+    # TV of a light that is 1 in one texel and 0 elsewhere, away from the poles and seam:
+    # 2 vertical + 2 horizontal neighbours differ by 1, per channel
+    light = torch.zeros(GRID.n, 3)
+    light[5 * GRID.w + 7] = 1.0
+    assert light_tv(light, GRID.h, GRID.w).item() == pytest.approx(4 * 3)
+    # a column-constant light has no vertical variation; a seam-crossing step counts twice
+    light = torch.zeros(GRID.h, GRID.w, 3)
+    light[:, : GRID.w // 2] = 1.0
+    assert light_tv(light.view(-1, 3), GRID.h, GRID.w).item() == pytest.approx(2 * GRID.h * 3)
+
+
+def test_specular_scene_needs_the_specular_model():
+    """A GGX-coated oracle: the lambert model cannot re-render it, the ggx model can, and the
+    recovered specular level is in the right range (alpha 0.2, f0 0.5)."""
+    samples, light = oracle_samples(GRID, n_sphere=1500, n_disk=1000, ggx=(0.2, 0.5))
+    errs = {}
+    for kind in ("lambert", "ggx"):
+        res = fit(samples, GRID, FactorizeConfig(brdf=kind, iters=250, rays=512), fixed_light=light)
+        out = predict(res.model, samples)
+        errs[kind] = _psnr(out["rgb"], samples.rgb)
+        if kind == "ggx":
+            alpha, f0 = out["params"].mean(0).tolist()
+            assert 0.1 < alpha < 0.4 and 0.3 < f0 < 0.7, (alpha, f0)
+    assert errs["ggx"] > errs["lambert"] + 3.0, errs
