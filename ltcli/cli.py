@@ -209,14 +209,15 @@ def bench_fit_surface_cmd(
         m = art.metrics
     table = Table(title=f"ltrace bench fit-surface: {scene} /{downscale}, preset {preset}, "
                         f"{torch.get_num_threads()} threads")
-    for col in ("step", "wall min", "val PSNR dB"):
+    for col in ("step", "wall min", "CPU min", "val PSNR dB"):
         table.add_column(col, justify="right")
     for h in history:
         if "val_psnr" in h:
-            table.add_row(str(h["step"]), f"{h['wall_s'] / 60:.1f}", f"{h['val_psnr']:.2f}")
+            table.add_row(str(h["step"]), f"{h['wall_s'] / 60:.1f}", f"{h['cpu_s'] / 60:.1f}", f"{h['val_psnr']:.2f}")
     Console().print(table)
     typer.echo(f"test ({m['test_views']} views): PSNR {m['test_psnr']:.2f} dB, SSIM {m['test_ssim']:.4f}; "
-               f"{m['iters']} steps in {m['wall_s'] / 60:.1f} min ({m['s_per_iter']:.3f} s/step) on {m['device']}")
+               f"{m['iters']} steps in {m['wall_s'] / 60:.1f} min wall, {m['cpu_s'] / 60:.1f} min CPU "
+               f"({m['s_per_iter']:.3f} s/step wall) on {m['device']}, load average {os.getloadavg()[0]:.1f}")
 
 
 # ---------------------------------------------------------------------------- extract-mesh

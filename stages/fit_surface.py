@@ -181,7 +181,7 @@ def run(ws: Workspace, params: dict) -> Artifact:
         test = [_view_rays(v) for v in test_v]
         with run.timer("evaluate"):
             run.metrics.update(_evaluate(trainer, test, out, cfg.color_loss_on == "mask"))
-        run.metrics.update({"iters": result.step, "wall_s": result.wall_s, "early_stopped": result.early_stopped,
+        run.metrics.update({"iters": result.step, "wall_s": result.wall_s, "cpu_s": result.cpu_s, "early_stopped": result.early_stopped,
                             "best_val_psnr": result.best_val_psnr if np.isfinite(result.best_val_psnr) else None,
                             "inv_s": float(trainer.model.inv_s().detach()), "lipschitz": lip,
                             "field": cfg.field.kind, "color_loss_on": cfg.color_loss_on,

@@ -103,6 +103,7 @@ def test_render_rays_on_the_exact_sphere_gives_analytic_opacity_depth_and_backgr
 def test_sphere_traced_hits_are_the_analytic_intersections():
     o, d = _rays()
     h = render_hits(ExactSphere(), o, d, torch.zeros(3), max_steps=200, eps=1e-6)
+    assert torch.allclose(h["color"][:2], ExactSphere().c.expand(2, 3)) and bool((h["color"][2:] == 0).all())
     t = _analytic_depth(o, d)
     assert h["hit"].tolist() == [True, True, False, False]
     assert torch.allclose(h["depth"][:2], t[:2], atol=1e-5)
@@ -138,8 +139,8 @@ def test_resume_continues_bit_for_bit(tmp_path):
     assert r.finished and r.step == 8
     a, b = full.model.state_dict(), resumed.model.state_dict()
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    strip = [{k: v for k, v in h.items() if k != "wall_s"} for h in full.history]
-    assert strip == [{k: v for k, v in h.items() if k != "wall_s"} for h in resumed.history]
+    strip = [{k: v for k, v in h.items() if k not in ("wall_s", "cpu_s")} for h in full.history]
+    assert strip == [{k: v for k, v in h.items() if k not in ("wall_s", "cpu_s")} for h in resumed.history]
 
 
 def test_resume_refuses_a_checkpoint_of_another_configuration(tmp_path):

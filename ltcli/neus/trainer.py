@@ -40,6 +40,7 @@ class TrainResult:
     early_stopped: bool
     best_val_psnr: float
     wall_s: float
+    cpu_s: float            # process CPU seconds (all threads): robust to other load on the machine
 
 
 def _atomic_torch_save(obj: dict, path: Path) -> None:
@@ -79,13 +80,14 @@ class Trainer:
         self.stale = 0
         self.early_stopped = False
         self.wall_s = 0.0
+        self.cpu_s = 0.0
 
     # ------------------------------------------------------------------ checkpoints
     def state(self) -> dict:
         """Everything needed to continue bit for bit."""
         return {"step": self.step, "model": self.model.state_dict(), "optim": self.optim.state_dict(),
                 "generator": self.gen.get_state(), "history": self.history, "best_val": self.best_val,
-                "stale": self.stale, "early_stopped": self.early_stopped, "wall_s": self.wall_s,
+                "stale": self.stale, "early_stopped": self.early_stopped, "wall_s": self.wall_s, "cpu_s": self.cpu_s,
                 "config": self.cfg.to_dict()}
 
     def save_checkpoint(self) -> Path:
@@ -109,6 +111,7 @@ class Trainer:
         self.step, self.history = int(ck["step"]), list(ck["history"])
         self.best_val, self.stale = float(ck["best_val"]), int(ck["stale"])
         self.early_stopped, self.wall_s = bool(ck["early_stopped"]), float(ck["wall_s"])
+        self.cpu_s = float(ck["cpu_s"])
 
     # ------------------------------------------------------------------ one step
     def train_step(self) -> dict[str, float]:
@@ -183,25 +186,26 @@ class Trainer:
         cfg = self.cfg
         stop_at = cfg.iters if max_steps is None else min(cfg.iters, self.step + max_steps)
         bar = _Progress(self.progress, cfg.iters, self.step)
-        t0, wall0 = time.perf_counter(), self.wall_s
+        t0, wall0, c0, cpu0 = time.perf_counter(), self.wall_s, time.process_time(), self.cpu_s
         with bar:
             while self.step < stop_at and not self.early_stopped:
                 terms = self.train_step()
                 self.wall_s = wall0 + time.perf_counter() - t0
+                self.cpu_s = cpu0 + time.process_time() - c0
                 if self.step % 10 == 0 or self.step == cfg.iters:
                     self.history.append({"step": self.step, "loss": terms["loss"], "psnr": terms["psnr"],
-                                         "s": terms["s"], "wall_s": self.wall_s})
+                                         "s": terms["s"], "wall_s": self.wall_s, "cpu_s": self.cpu_s})
                 if cfg.val_every > 0 and self.val_views and (self.step % cfg.val_every == 0 or self.step == cfg.iters):
                     v = self.validate()
-                    self.history.append({"step": self.step, "val_psnr": v, "wall_s": self.wall_s})
+                    self.history.append({"step": self.step, "val_psnr": v, "wall_s": self.wall_s, "cpu_s": self.cpu_s})
                     self._after_validation(v)
                     save_curve_png(self.out_dir / "curve.png", self.history)
                 if cfg.ckpt_every > 0 and self.step % cfg.ckpt_every == 0:
                     self.save_checkpoint()
-                bar.update(self.step, terms, self.best_val, self.wall_s - wall0)
+                bar.update(self.step, terms, self.best_val)
         self.save_checkpoint()
         finished = self.step >= cfg.iters or self.early_stopped
-        return TrainResult(self.step, finished, self.early_stopped, self.best_val, self.wall_s)
+        return TrainResult(self.step, finished, self.early_stopped, self.best_val, self.wall_s, self.cpu_s)
 
 
 class _Progress:
@@ -225,7 +229,7 @@ class _Progress:
         if self.enabled:
             self.p.__exit__(*exc)
 
-    def update(self, step: int, terms: dict[str, float], best_val: float, _elapsed: float) -> None:
+    def update(self, step: int, terms: dict[str, float], best_val: float) -> None:
         if self.enabled:
             val = f" val {best_val:.2f}" if math.isfinite(best_val) else ""
             info = f"loss {terms['loss']:.4f} psnr {terms['psnr']:.2f}{val} s {terms['s']:.0f}"

@@ -26,10 +26,11 @@ class NeuralSDF(SDF):
     device and returned in the input's dtype and device."""
 
     def __init__(self, field: SurfaceField, lipschitz: float = 1.0, chunk: int = 1 << 16) -> None:
-        self.field = field.eval()
+        self.field = field
         self.lipschitz = float(lipschitz)
         self.chunk = int(chunk)
-        self.device = next(field.parameters()).device
+        tensors = [*field.parameters(), *field.buffers()]
+        self.device = tensors[0].device if tensors else torch.device("cpu")
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         out = []
