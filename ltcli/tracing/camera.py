@@ -5,7 +5,8 @@ march t <- t + f/L until f < ``eps`` (a hit) or they leave the sphere (a miss). 
 on a sign-change bracket [t, t + s] (s grown from ``eps`` by 4x until f < 0, up to 4 tries):
 ``refine`` regula-falsi steps, each replaced by a bisection when it would not shrink the bracket
 by half. Without a bracket (a grazing touch) the sphere-traced point is kept. Normals are the
-normalized SDF gradient. Works for any SDF on its device; chunked to bound memory.
+normalized SDF gradient. Works for any SDF on its device (the march runs in the Numba kernel for
+a CPU grid SDF, in torch otherwise); chunked to bound memory.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import numpy as np
 import torch
 
 from ltcli.sdf.base import SDF
+from ltcli.sdf.grid import GridSDF
+from ltcli.tracing.ltrace_numba import sphere_trace_numba
 
 
 def ray_sphere(origins: torch.Tensor, dirs: torch.Tensor, radius: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -28,10 +31,14 @@ def ray_sphere(origins: torch.Tensor, dirs: torch.Tensor, radius: float) -> tupl
     return t0, t1
 
 
-def _trace_chunk(sdf: SDF, o: torch.Tensor, d: torch.Tensor, sphere_radius: float, iters: int, eps: float,
-                 refine: int) -> tuple[torch.Tensor, torch.Tensor]:
-    lip = float(sdf.lipschitz)
+def _march(sdf: SDF, o: torch.Tensor, d: torch.Tensor, sphere_radius: float, iters: int,
+           eps: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sphere tracing from the bounding sphere: hit (N,) bool, t (N,) (Numba for a CPU grid)."""
     t0, t1 = ray_sphere(o, d, sphere_radius)
+    if isinstance(sdf, GridSDF) and sdf.values.device.type == "cpu":
+        hit, t = sphere_trace_numba(sdf, o.numpy(), d.numpy(), t0.numpy(), t1.numpy(), iters, eps)
+        return torch.as_tensor(hit), torch.as_tensor(t)
+    lip = float(sdf.lipschitz)
     t = torch.nan_to_num(t0, nan=0.0)
     alive = ~torch.isnan(t0) & (t1 > 0)
     hit = torch.zeros_like(alive)
@@ -45,6 +52,12 @@ def _trace_chunk(sdf: SDF, o: torch.Tensor, d: torch.Tensor, sphere_radius: floa
         t[act[~h]] += f[~h]
         act = act[~h]
         act = act[t[act] <= t1[act]]
+    return hit, t
+
+
+def _trace_chunk(sdf: SDF, o: torch.Tensor, d: torch.Tensor, sphere_radius: float, iters: int, eps: float,
+                 refine: int) -> tuple[torch.Tensor, torch.Tensor]:
+    hit, t = _march(sdf, o, d, sphere_radius, iters, eps)
     # refine hits on a sign-change bracket
     idx = hit.nonzero()[:, 0]
     if idx.numel() and refine > 0:

@@ -227,3 +227,38 @@ def march_numba(grid: GridSDF, points: np.ndarray, normals: np.ndarray, dirs: np
                   params.rule == "converge", f32(params.eps), f32(params.offset), f32(params.lipschitz),
                   f32(params.relax), f32(params.radius), f32(1.0 - params.delta), status, steps)
     return status, steps
+
+
+@njit(parallel=True, cache=True)
+def _camera_kernel(g, bound, scale, rm1, o, d, t0, t1, iters, eps, lip, hit, t_out):
+    for i in prange(o.shape[0]):
+        t = t0[i]
+        if not t1[i] > 0.0:
+            continue
+        for _ in range(iters):
+            f = _lookup(g, bound, scale, rm1, o[i, 0] + t * d[i, 0], o[i, 1] + t * d[i, 1], o[i, 2] + t * d[i, 2])
+            if lip != _F1:
+                f = f / lip
+            if f < eps:
+                hit[i] = True
+                break
+            t += f
+            if t > t1[i]:
+                break
+        t_out[i] = t
+
+
+def sphere_trace_numba(grid: GridSDF, origins: np.ndarray, dirs: np.ndarray, t0: np.ndarray, t1: np.ndarray,
+                       iters: int, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-ray sphere tracing through ``grid`` (CPU) from t0 to t1 (N,) float32 (t1 NaN or
+    <= 0: a miss): t <- t + f / L until f < eps. Returns hit (N,) bool and t (N,) float32."""
+    g = np.ascontiguousarray(grid.values.detach().cpu().numpy(), dtype=np.float32)
+    n = origins.shape[0]
+    hit = np.zeros(n, np.bool_)
+    t_out = np.ascontiguousarray(np.nan_to_num(t0, nan=0.0), dtype=np.float32).copy()
+    f32 = np.float32
+    _camera_kernel(g, f32(grid.bound), f32((grid.res - 1) / (2.0 * grid.bound)), f32(grid.res - 1),
+                   np.ascontiguousarray(origins, dtype=np.float32), np.ascontiguousarray(dirs, dtype=np.float32),
+                   t_out.copy(), np.ascontiguousarray(np.nan_to_num(t1, nan=-1.0), dtype=np.float32), int(iters),
+                   f32(eps), f32(grid.lipschitz), hit, t_out)
+    return hit, t_out
