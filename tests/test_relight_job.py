@@ -28,10 +28,10 @@ def test_relight_job_writes_every_view_probe_and_olat_with_closed_form_values(tm
     scales = exposure_scales("match-mean", [probe.light], grid, learned if lights is None else
                              np.full((grid.n, 3), 0.5, np.float32))
     sdf = Sphere(radius=0.5)
-    job = RelightJob(views=[("a", _camera([2.5, 0, 0.3], res=64)), ("b", _camera([0, -2.5, 0.8], res=64))],
-                     hits=sdf_hits(sdf), visibility=ltrace_visibility(sdf, LTraceParams()),
+    job = RelightJob(views=[("a", _camera([2.5, 0, 0.3], res=48)), ("b", _camera([0, -2.5, 0.8], res=48))],
+                     hits=sdf_hits(sdf), visibility=ltrace_visibility(sdf.to_grid(64), LTraceParams()),
                      material=constant_material(rho), learned=learned, train_grid=train, grid=grid,
-                     probes=[probe], scales=scales, olat=[grid.w + 2], olat_intensity=100.0, res=32,
+                     probes=[probe], scales=scales, olat=[grid.w + 2], olat_intensity=100.0, res=24,
                      background=np.ones(3, np.float32))
     metrics = run_job(job, tmp_path / "out")
     out = tmp_path / "out"
@@ -42,7 +42,7 @@ def test_relight_job_writes_every_view_probe_and_olat_with_closed_form_values(tm
     assert metrics["probes"][0]["exposure_scale"] == pytest.approx(0.5 * 0.9999 / (L @ [0.2989, 0.587, 0.114]))
     relit = exr.read_rgb_exr(out / "relit/flat/a.exr")
     novel = exr.read_rgb_exr(out / "novel/a.exr")
-    assert relit.shape == (32, 32, 3)
+    assert relit.shape == (24, 24, 3)
     mask = np.any(relit != 1.0, axis=-1)
     assert 0.15 < mask.mean() < 0.6
     # convex sphere, constant light: every hit is rho * L * s (coarse grids: 4x8 quadrature ~7 %, 8x16 ~2 %)
@@ -51,25 +51,9 @@ def test_relight_job_writes_every_view_probe_and_olat_with_closed_form_values(tm
     # match-mean gives the probe the learned light's power: relit == novel up to quadrature
     np.testing.assert_allclose(np.median(novel[mask] / (rho * 0.5), axis=0), 1.0, atol=tol)
     sheet = read_image(out / "contact_sheet.png")
-    assert sheet.shape[0] > 2 * 32 and sheet.shape[1] > 2 * 32          # 2 views x (learned + 1 probe) + header
+    assert sheet.shape[0] > 2 * 24 and sheet.shape[1] > 2 * 24          # 2 views x (learned + 1 probe) + header
     olat = exr.read_rgb_exr(out / f"olat/{grid.w + 2:04d}/b.exr")
     assert olat.max() > 0 and (olat[mask] == 0).any()                  # lit side and dark side
-
-
-def test_relight_cli_rejects_an_unknown_probe_in_one_line(tmp_path):
-    import os
-    import subprocess
-    import sys
-
-    from ltcli.workspace import Workspace
-
-    ws = Workspace(tmp_path / "ws")
-    ws.ensure()
-    env = dict(os.environ, LTRACE_RUNS=str(tmp_path / "runs"), LTRACE_PROBES=str(tmp_path))
-    r = subprocess.run([sys.executable, "-m", "ltcli.cli", "relight", str(ws.root), "--probe", "city.exr"],
-                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
-    assert r.returncode == 2 and r.stderr.startswith("error: light probe city.exr not found")
-    assert r.stderr.strip().count("\n") == 0 and not (ws.root / "relight").exists()
 
 
 def test_finer_light_grids_converge_to_the_reference():

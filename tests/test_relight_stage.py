@@ -65,6 +65,7 @@ def test_relight_stage_bad_input_writes_nothing(factored, tmp_path):
     bad = tmp_path / "square.exr"
     exr.write_rgb_exr(bad, np.ones((8, 8, 3), np.float32), preview=False)
     for params, words in (({"probes": [str(bad)]}, "2:1"), ({"probes": [str(probe)], "olat": "99"}, "--olat"),
+                          ({"probes": [str(tmp_path / "nowhere.exr")]}, "does not exist"),
                           ({"probes": [str(probe)], "exposure": "auto"}, "--exposure")):
         with pytest.raises(LtraceError, match=words):
             relight.run(ws, params)

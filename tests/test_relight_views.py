@@ -67,7 +67,7 @@ def _scene_mesh():
 
 def _visibility(method, sdf):
     if method == "ltrace":
-        return ltrace_visibility(sdf, LTraceParams())
+        return ltrace_visibility(sdf.to_grid(96), LTraceParams())          # the Numba path
     if method == "volume":
         return volume_visibility_fn(sdf, VolumeParams())
     return mesh_visibility_fn(_scene_mesh())
