@@ -558,7 +558,7 @@ def synth_cmd(
     views: int = typer.Option(100, "--views", help="Train views (upper hemisphere)."),
     eval_views: int = typer.Option(8, "--eval-views", help="Val views and test views, each (circular paths)."),
     res: int = typer.Option(128, "--res", help="Image width = height, pixels."),
-    spp: int = typer.Option(64, "--spp", help="Samples per pixel (AOVs use min(spp, 16))."),
+    spp: int = typer.Option(64, "--spp", help="Samples per pixel, a power of 4 (AOVs use min(spp, 16))."),
     test_probes: Optional[Path] = typer.Option(None, "--test-probes", help="Folder of probes to relight val/test views with."),
     olat: int = typer.Option(4, "--olat", help="OLAT renders (single 16x32 texels) per val/test view, 0-8."),
     direct_only: bool = typer.Option(False, "--direct-only", help="Direct light only (max_depth 2) instead of 4 bounces."),
