@@ -176,6 +176,11 @@ def test_ensure_builtin_caches_by_options(tmp_path, monkeypatch):
     assert cache.ensure_builtin("glossy", **kw) == a and (a / "synth.json").stat().st_mtime_ns == stamp
     b = cache.ensure_builtin("glossy", **{**kw, "seed": 1})
     assert b != a and (b / "synth.json").is_file()
+    options = cache.builtin_options("glossy", views=1, eval_views=1, res=8, spp=4, olat=1)
+    key = cache.cache_key(options)
+    assert a.name == f"glossy-{key}"
+    monkeypatch.setattr(cache, "_code_digest", lambda: "changed renderer")
+    assert cache.cache_key(options) != key                  # new rendering code: not a cache hit
 
 
 def test_contact_sheet_tiles_are_the_views(datasets, tmp_path):

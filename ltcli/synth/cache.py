@@ -26,10 +26,18 @@ def builtin_options(name: str, *, views: int = 100, eval_views: int = 8, res: in
                         direct_only=direct_only, olat=olat)
 
 
+def _code_digest() -> str:
+    """sha256 of the modules that decide what a dataset contains (a code change re-renders)."""
+    h = hashlib.sha256()
+    for name in ("geometry", "scenes", "sky", "views", "render", "writer"):
+        h.update((Path(__file__).parent / f"{name}.py").read_bytes())
+    return h.hexdigest()
+
+
 def cache_key(options: SynthOptions) -> str:
-    """16 hex digits of sha256 over the options and the dataset format version (a different
-    variant renders the same scene, so it is not part of the key)."""
-    blob = json.dumps({"options": asdict(options), "format": FORMAT_VERSION}, sort_keys=True)
+    """16 hex digits of sha256 over the options, the dataset format version and the rendering
+    code (a different variant renders the same scene, so it is not part of the key)."""
+    blob = json.dumps({"options": asdict(options), "format": FORMAT_VERSION, "code": _code_digest()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
