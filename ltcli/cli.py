@@ -54,7 +54,7 @@ def resolve_target(target: Optional[str], workspace: Optional[Path]) -> "Workspa
     - no ``target``: ``--workspace``, else the current workspace (the last one used).
     The chosen workspace becomes the current one.
     """
-    from ltcli.workspace import Workspace, get_current, runs_root, set_current
+    from ltcli.workspace import Workspace, get_current, set_current
 
     if target is None:
         ws = Workspace(workspace) if workspace is not None else get_current()
@@ -65,11 +65,22 @@ def resolve_target(target: Optional[str], workspace: Optional[Path]) -> "Workspa
     else:
         from stages import ingest
 
-        name = target.split(":", 1)[1] if target.startswith("builtin:") else Path(target).resolve().name
-        ws = Workspace(workspace if workspace is not None else runs_root() / name)
+        ws = workspace_for_source(target, workspace)
         ingest.run(ws, {"path": target})
     set_current(ws)
     return ws
+
+
+def workspace_for_source(source: str, workspace: Optional[Path]) -> "Workspace":
+    """``--workspace`` if given, else ``runs/<folder name>`` (``runs/<NAME>`` for builtin:NAME?...)."""
+    from stages import ingest
+
+    from ltcli.workspace import Workspace, runs_root
+
+    if workspace is not None:
+        return Workspace(workspace)
+    name = ingest.parse_builtin(source)[0] if source.startswith("builtin:") else Path(source).resolve().name
+    return Workspace(runs_root() / name)
 
 
 # ---------------------------------------------------------------------------- ingest
@@ -87,10 +98,9 @@ def ingest_cmd(
     """Read a dataset folder (Blender/NeRF-synthetic, NeRFactor, IDR/NeuS DTU, instant-ngp) into a dataset artifact."""
     from stages import ingest
 
-    from ltcli.workspace import Workspace, runs_root, set_current
+    from ltcli.workspace import set_current
 
-    name = path.split(":", 1)[1] if path.startswith("builtin:") else Path(path).resolve().name
-    ws = Workspace(workspace if workspace is not None else runs_root() / name)
+    ws = workspace_for_source(path, workspace)
     art = ingest.run(ws, {"path": path, "format": fmt, "downscale": downscale, "max_views": max_views,
                           "background": background, "seed": seed, "force": force})
     set_current(ws)

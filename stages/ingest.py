@@ -64,7 +64,11 @@ def _params(params: dict) -> dict:
 
 
 def _source_root(path: str) -> Path:
-    """The folder to read: the path itself, or the folder ``ltcli.synth`` makes for a builtin."""
+    """The folder to read: the path itself, or the folder ``ltcli.synth`` makes for a builtin.
+
+    A builtin takes synthesis options as a query: ``builtin:blocks?views=40&res=64&spp=16``
+    (keys of ``ltcli.synth.ensure_builtin``: views, eval_views, res, spp, seed, olat, direct_only,
+    test_probes)."""
     if not path.startswith("builtin:"):
         return Path(path)
     try:
@@ -72,7 +76,33 @@ def _source_root(path: str) -> Path:
     except ImportError:
         raise LtraceError("built-in scenes need the synthetic renderer (ltcli.synth.ensure_builtin), "
                           "which is not available in this install") from None
-    return Path(ensure_builtin(path.split(":", 1)[1]))
+    name, options = parse_builtin(path)
+    return Path(ensure_builtin(name, **options))
+
+
+_BUILTIN_INT = ("views", "eval_views", "res", "spp", "seed", "olat")
+
+
+def parse_builtin(path: str) -> tuple[str, dict[str, Any]]:
+    """``builtin:NAME?key=value&...`` -> (NAME, typed options); one-line error on unknown keys."""
+    from urllib.parse import parse_qsl
+
+    name, _, query = path.split(":", 1)[1].partition("?")
+    options: dict[str, Any] = {}
+    for key, value in parse_qsl(query, keep_blank_values=True):
+        try:
+            if key in _BUILTIN_INT:
+                options[key] = int(value)
+            elif key == "direct_only":
+                options[key] = value.lower() in ("1", "true", "yes", "")
+            elif key == "test_probes":
+                options[key] = value
+            else:
+                raise LtraceError(f"{path}: unknown builtin option {key!r} "
+                                  f"(use {', '.join(_BUILTIN_INT + ('direct_only', 'test_probes'))})")
+        except ValueError:
+            raise LtraceError(f"{path}: option {key} must be an integer, got {value!r}") from None
+    return name, options
 
 
 def _fingerprint(root: Path) -> str:
