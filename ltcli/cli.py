@@ -280,7 +280,7 @@ def visibility_cmd(
     relax: float = typer.Option(1.0, "--relax", help="Over-relaxation factor in [1, 2) (Keinert et al. 2014 fallback)."),
     adaptive: Optional[float] = typer.Option(None, "--adaptive", help="q: per-ray budget from the supplementary bound."),
     lipschitz: float = typer.Option(1.0, "--lipschitz", help="Divide steps by L for fields that are not true distances."),
-    radius: float = typer.Option(0.02, "--radius", help="converge rule: hits within this distance of the point are the point."),
+    radius: float = typer.Option(0.05, "--radius", help="converge rule: marches ending within this distance of the point reached it."),
     delta: float = typer.Option(0.3, "--delta", help="converge rule: tolerance of the tangent-plane test for timeouts."),
     from_: Optional[str] = typer.Option(None, "--from", help="Dataset version, e.g. dataset/v002 (default: newest current)."),
     force: bool = ForceOpt,
@@ -510,10 +510,115 @@ def evaluate_cmd(
 
 
 # ---------------------------------------------------------------------------- run
+CHAIN = ("ingest", "fit-surface", "extract-mesh", "visibility", "factorize", "relight", "evaluate")
+
+
 @app.command("run")
-def run_cmd() -> None:
+def run_cmd(
+    target: Optional[str] = TargetArg,
+    workspace: Optional[Path] = WorkspaceOpt,
+    preset: str = typer.Option("fast", "--preset", help="fast (CPU) or paper (the paper's networks and schedule)."),
+    until: Optional[str] = typer.Option(None, "--until", help=f"Stop after this stage ({', '.join(CHAIN)})."),
+    probe: Optional[list[str]] = typer.Option(None, "--probe", help="Relight probes (default: every probe the "
+                                              "dataset has relit ground truth for, found via $LTRACE_PROBES)."),
+    force: bool = ForceOpt,
+) -> None:
     """Run every stage of the chain, with cache hits for what is current."""
-    _not_built("run", "relight/evaluate issue")
+    import time
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from stages import evaluate, extract_mesh, factorize, fit_surface, relight, visibility
+
+    if until is not None and until not in CHAIN:
+        raise LtraceError(f"--until must be one of {', '.join(CHAIN)}; got {until!r}")
+    console = Console()
+    rows: dict[str, list[str]] = {name: [name, "[dim]waiting[/]", "", "", ""] for name in CHAIN}
+
+    def table() -> Table:
+        t = Table(title="ltrace run")
+        for col in ("stage", "state", "artifact", "wall s", "key metrics"):
+            t.add_column(col)
+        for r in rows.values():
+            t.add_row(*r)
+        return t
+
+    def step(name: str, fn) -> None:
+        console.rule(f"[bold]{name}[/] (running)")
+        before = {a.ref for a in ws.versions(_ARTIFACT_OF[name])}
+        t0 = time.perf_counter()
+        art = fn()
+        if art is None:
+            rows[name][1] = "[dim]skipped[/]"
+        else:
+            cached = art.ref in before
+            rows[name][1:] = ["[cyan]cached[/]" if cached else "[green]done[/]", art.ref,
+                              f"{time.perf_counter() - t0:.1f}",
+                              ", ".join(f"{k}={_fmt(v)}" for k, v in _key_metrics(art.metrics).items())]
+            results[name] = art
+        console.print(table())
+
+    results: dict = {}
+    console.rule("[bold]ingest[/] (running)")
+    t0 = time.perf_counter()
+    ws = resolve_target(target, workspace)
+    ds_art = ws.resolve_input("dataset")
+    rows["ingest"][1:] = ["[green]ready[/]", ds_art.ref, f"{time.perf_counter() - t0:.1f}",
+                          f"views={ds_art.metrics.get('views')}"]
+    plan = [
+        ("fit-surface", lambda: fit_surface.run(ws, {"preset": preset, "force": force})),
+        ("extract-mesh", lambda: extract_mesh.run(ws, {"force": force})),
+        ("visibility", lambda: visibility.run(ws, {"sdf": "surface", "views": "train", "force": force})),
+        ("factorize", lambda: factorize.run(ws, {"preset": preset}, force=force)),
+        ("relight", lambda: _run_relight(ws, relight, probe, force)),
+        ("evaluate", lambda: evaluate.run(ws, {"force": force})),
+    ]
+    for name, fn in plan:
+        if until is not None and CHAIN.index(name) > CHAIN.index(until):
+            break
+        step(name, fn)
+    if until == "ingest":
+        console.print(table())
+    sheets = [results[n].path / "contact_sheet.png" for n in ("relight",) if n in results]
+    for sheet in sheets:
+        if sheet.exists():
+            console.print(f"contact sheet: {sheet}")
+    if "evaluate" in results:
+        for md in sorted(results["evaluate"].path.glob("*.md")):
+            console.print(f"tables: {md}")
+
+
+_ARTIFACT_OF = {"ingest": "dataset", "fit-surface": "surface", "extract-mesh": "mesh", "visibility": "visibility",
+                "factorize": "factors", "relight": "relight", "evaluate": "eval"}
+
+
+def _key_metrics(metrics: dict, n: int = 3) -> dict:
+    """The first ``n`` scalar metrics of a manifest, for overview tables."""
+    scalars = [(k, v) for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    return dict(scalars[:n])
+
+
+def _run_relight(ws, relight_stage, probes: Optional[list[str]], force: bool):
+    """Relight under ``probes``, default the probes the dataset has relit ground truth for
+    (``<name>.exr`` / ``<name>.hdr`` resolved like ``--probe``); None when there are none to find."""
+    from ltcli.dataset import Dataset
+    from ltcli.relight.probe import resolve_probe
+
+    if not probes:
+        ds = Dataset(ws.resolve_input("dataset"))
+        names = sorted({p for v in ds.split("test") for p in v.relit_probes() if not p.startswith("olat")})
+        probes = []
+        for name in names:
+            for ext in (".exr", ".hdr"):
+                try:
+                    probes.append(str(resolve_probe(name + ext)))
+                    break
+                except LtraceError:
+                    continue
+        if not probes:
+            return None
+    return relight_stage.run(ws, {"probes": probes, "force": force})
 
 
 # ---------------------------------------------------------------------------- status

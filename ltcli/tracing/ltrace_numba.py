@@ -173,7 +173,7 @@ def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, adaptive,
                 fp[j] = f
                 sp[j] = step
                 if st == 0 and ns[j] >= bud[j]:
-                    if converge and fl[j] >= (omd * rl[j]) * cs[j] - sl[j]:
+                    if converge and (rl[j] <= radius or fl[j] >= (omd * rl[j]) * cs[j] - sl[j]):
                         st = 4
                     else:
                         st = 5

@@ -72,7 +72,7 @@ def march_torch(sdf: SDF, points: torch.Tensor, dirs: torch.Tensor, pairs: RayPa
             f_prev, step_prev = f, step
             out = ~(hit | arrive) & (ns >= budget)
             if converge:
-                ok = f_last >= (omd * r_last) * cos - slack
+                ok = (r_last <= radius) | (f_last >= (omd * r_last) * cos - slack)
                 st[out & ok] = TIMEOUT_VISIBLE
                 st[out & ~ok] = TIMEOUT_OCCLUDED
             else:

@@ -19,8 +19,9 @@ Termination (the decision), ``rule``:
     tangent plane (the test below): the march converged onto the surface *at x itself* (x's
     own surface, reached a little early because x is not exactly on the zero set, because of
     grid error, or because the light grazes the surface) -> visible; any other hit -> occluded;
-  * after the budget of steps, a march still in flight is visible iff its last free-space
-    ball is consistent with converging onto x's own tangent plane,
+  * after the budget of steps, a march still in flight is visible iff it is within
+    ``radius`` of x, or its last free-space ball is consistent with converging onto x's own
+    tangent plane,
     f(p) >= (1 - ``delta``) * r * (n.w) + min(f(x), 0): the nearest surface to p is no closer
     than the tangent plane at x (shifted by f(x) when x lies slightly inside the zero set), so
     nothing nearer than x's own surface lies around the ray, and the march is
@@ -71,7 +72,7 @@ class LTraceParams:
     adaptive: float | None = None
     adaptive_cap: int = 1024
     lipschitz: float = 1.0
-    radius: float = 0.02
+    radius: float = 0.05
     delta: float = 0.3
 
     def __post_init__(self) -> None:
