@@ -1,8 +1,8 @@
 """Stage ``visibility``: dataset (+ surface / mesh) -> visibility artifact (docs/contracts.md).
 
 Per view (``views/<view>/``): ``geometry.exr`` (P.x P.y P.z N.x N.y N.z hit, float32, normalized
-frame), ``vis.exr`` (half ``vis.000`` .. ``vis.{L-1}``, row-major lat-long texels of
-``ltcli.lights``, attrs ``ltrace.light_h``, ``ltrace.light_w``, ``ltrace.convention``,
+frame; preview ``geometry.png``: normals), ``vis.exr`` (half ``vis.000`` .. ``vis.{L-1}``,
+row-major lat-long texels of ``ltcli.lights``; preview ``vis.png``: the texel mean; attrs ``ltrace.light_h``, ``ltrace.light_w``, ``ltrace.convention``,
 ``ltrace.method``), ``mean_vis.exr`` + ``.png`` (mean over the texels), ``iters.exr`` + ``.png``
 (mean SDF evaluations per traced ray, ``timeouts``: fraction of rays that ran out of steps).
 
@@ -160,6 +160,7 @@ def _write_view(out, name: str, h: int, w: int, hit: np.ndarray, pts: np.ndarray
     geo.update({f"N.{a}": nrm[:, i].reshape(h, w) for i, a in enumerate("xyz")})
     geo["hit"] = hit.astype(np.float32).reshape(h, w)
     exr.write_exr(d / "geometry.exr", geo, half=False)
+    write_png(d / "geometry.png", (0.5 * (nrm + 1.0) * hit[:, None]).reshape(h, w, 3), srgb_encode=False)
     full = np.zeros((h * w, grid.n), np.float32)
     full[hit] = vis
     names = exr.texel_channel_names(grid.n)
@@ -169,6 +170,7 @@ def _write_view(out, name: str, h: int, w: int, hit: np.ndarray, pts: np.ndarray
     mean = full.mean(1).reshape(h, w)
     exr.write_exr(d / "mean_vis.exr", {"Y": mean}, half=False)
     write_png(d / "mean_vis.png", mean, srgb_encode=False)
+    write_png(d / "vis.png", mean, srgb_encode=False)  # preview of the multi-channel vis.exr: its texel mean
     it = np.zeros(h * w, np.float32)
     to = np.zeros(h * w, np.float32)
     if steps is not None and timeouts is not None:

@@ -53,7 +53,7 @@ def test_sphere_sees_every_front_facing_texel(ws, method):
         back = (n @ grid.directions.T) <= 0
         assert (v[back] == 0).all()
         assert (v[front] > 0.5).mean() > 0.995, (method, (v[front] > 0.5).mean())
-        for f in ("mean_vis.exr", "mean_vis.png", "iters.exr", "iters.png"):
+        for f in ("mean_vis.exr", "mean_vis.png", "iters.exr", "iters.png", "geometry.png", "vis.png"):
             assert (art.path / "views" / name / f).is_file()
 
 
