@@ -106,7 +106,8 @@ def _device(spec: str) -> torch.device:
 
 
 def _surface(ws: Workspace, ds: Dataset, p: dict, inputs: dict) -> tuple[SDF | None, MeshCaster | None]:
-    """The SDF to trace and, for --method mesh, the mesh caster."""
+    """The SDF to trace and, for --method mesh, the mesh caster. Grids stay on the CPU (Numba
+    kernel) unless ``device`` is CUDA, where every path runs in torch on the GPU."""
     dev = _device(p["device"])
     if p["sdf"] == "gt-mesh":
         if ds.gt_mesh_path is None:
@@ -114,7 +115,7 @@ def _surface(ws: Workspace, ds: Dataset, p: dict, inputs: dict) -> tuple[SDF | N
         mesh = trimesh.load(ds.gt_mesh_path, force="mesh")
         caster = MeshCaster(mesh) if p["method"] == "mesh" else None
         sdf = None if p["method"] == "mesh" else mesh_to_grid(mesh, res=int(p["grid_res"]), bound=GT_GRID_BOUND)
-        return sdf, caster
+        return (sdf.to(dev) if sdf is not None and dev.type != "cpu" else sdf), caster
     if p["sdf"] == "surface":
         from ltcli.sdf.neural import load_surface_sdf
 
@@ -124,7 +125,7 @@ def _surface(ws: Workspace, ds: Dataset, p: dict, inputs: dict) -> tuple[SDF | N
         inputs["mesh"] = ws.resolve_input("mesh")
         meta = json.loads(inputs["mesh"].file("sdf_grid.json").read_text())
         sdf = GridSDF(np.load(inputs["mesh"].file("sdf_grid.npy")), bound=float(meta["bound"]),
-                      lipschitz=float(meta.get("lipschitz", 1.0)))
+                      lipschitz=float(meta.get("lipschitz", 1.0))).to(dev)  # on CUDA: the torch paths
     caster = None
     if p["method"] == "mesh":
         inputs.setdefault("mesh", ws.resolve_input("mesh"))
