@@ -2,8 +2,8 @@
 
 Per view (``views/<view>/``): ``geometry.exr`` (P.x P.y P.z N.x N.y N.z hit, float32, normalized
 frame; preview ``geometry.png``: normals), ``vis.exr`` (half ``vis.000`` .. ``vis.{L-1}``,
-row-major lat-long texels of ``ltcli.lights``; preview ``vis.png``: the texel mean; attrs ``ltrace.light_h``, ``ltrace.light_w``, ``ltrace.convention``,
-``ltrace.method``), ``mean_vis.exr`` + ``.png`` (mean over the texels), ``iters.exr`` + ``.png``
+row-major lat-long texels of ``ltcli.lights``; preview ``vis.png``: the texel mean; attrs
+``ltrace.light_h``, ``ltrace.light_w``, ``ltrace.convention``, ``ltrace.method``), ``mean_vis.exr`` + ``.png`` (mean over the texels), ``iters.exr`` + ``.png``
 (mean SDF evaluations per traced ray, ``timeouts``: fraction of rays that ran out of steps).
 
 Surfaces (``sdf``): ``gt-mesh`` (the dataset's ground-truth mesh baked into a ``grid_res``^3
