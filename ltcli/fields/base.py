@@ -41,8 +41,9 @@ class SurfaceField(nn.Module):
         geometry features (N, F) -> linear RGB (N, 3) in [0, 1]."""
         raise NotImplementedError
 
-    def table_parameters(self) -> list[torch.nn.Parameter]:
-        """Dense-grid tables (trained with their own learning rate); none by default."""
+    def table_parameters(self) -> list[tuple[torch.nn.Parameter, str, float]]:
+        """Dense-grid tables as (parameter, kind, scale): kind "sdf" (distance values, learning
+        rate ``lr_sdf * scale``) or "feature" (``lr_grid * scale``); none by default."""
         return []
 
     def set_progress(self, step: int, total: int) -> None:

@@ -46,8 +46,13 @@ class GridField(SurfaceField):
         self.decoder = nn.Sequential(*layers)
         self.register_buffer("n_active", torch.tensor(len(self.sdf_resolutions)))
 
-    def table_parameters(self) -> list[nn.Parameter]:
-        return [*self.sdf_levels, self.color_grid]
+    def table_parameters(self) -> list[tuple[nn.Parameter, str, float]]:
+        """SDF level l scaled by its voxel size (world units): Adam moves each voxel a ray touches
+        by about the learning rate, so ``lr_sdf`` reads as the SDF slope change per step, the same
+        at every level; the color grid at scale 1."""
+        ext = float((self.aabb[1] - self.aabb[0]).mean())
+        sdf = [(p, "sdf", ext / (r - 1)) for p, r in zip(self.sdf_levels, self.sdf_resolutions)]
+        return sdf + [(self.color_grid, "feature", 1.0)]
 
     # --------------------------------------------------------------- coarse to fine
     def set_progress(self, step: int, total: int) -> None:

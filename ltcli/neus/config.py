@@ -18,13 +18,15 @@ class TrainConfig:
     """Everything that determines a training run (with the seed and the data, bit for bit on CPU).
 
     Learning rates are peaks of the schedule (warm-up, then cosine decay to ``final_lr_ratio``);
-    ``lr_grid`` applies to dense-grid tables, ``lr`` to everything else."""
+    ``lr_sdf`` to dense SDF grids (per unit voxel size: the slope change per step), ``lr_grid``
+    to feature grids, ``lr`` to everything else."""
 
     preset: str = "fast"
     iters: int = 3000
     batch_rays: int = 512
     lr: float = 5e-4
     lr_grid: float = 1e-2
+    lr_sdf: float = 0.1
     warmup_frac: float = PAPER_WARMUP_FRAC
     final_lr_ratio: float = PAPER_FINAL_RATIO
     anneal_frac: float = 50.0 / 300.0          # NeuS: cos anneal over the first 50k of 300k
@@ -64,11 +66,11 @@ def preset(name: str) -> TrainConfig:
     150k iterations, 5e-4 -> 5e-5, 64 + 64 samples)."""
     if name == "fast":
         return TrainConfig(preset="fast", iters=3000, batch_rays=512, lr=5e-3, lr_grid=2e-2, warmup_frac=0.02,
-                           anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048, smooth_weight=1e-4,
+                           anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048, smooth_weight=1e-3,
                            field=FieldConfig(kind="grid"),
                            render=RenderConfig(n_samples=48, n_importance=48, up_sample_steps=3))
     if name == "paper":
-        return TrainConfig(preset="paper", iters=150_000, batch_rays=1024, lr=5e-4, lr_grid=5e-4,
+        return TrainConfig(preset="paper", iters=150_000, batch_rays=1024, lr=5e-4, lr_grid=5e-4, lr_sdf=5e-4,
                            field=FieldConfig(kind="mlp"), render=RenderConfig(64, 64, 4), val_every=5000,
                            ckpt_every=5000)
     raise LtraceError(f"unknown preset '{name}' (choose from {', '.join(PRESETS)})")

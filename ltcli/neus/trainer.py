@@ -68,10 +68,11 @@ class Trainer:
         self.progress = progress
         torch.manual_seed(cfg.seed)
         self.model = NeuSModel(build_field(cfg.field), cfg.init_variance).to(self.device)
-        tables = {id(p) for p in self.model.field.table_parameters()}
-        groups = [{"params": [p for p in self.model.parameters() if id(p) not in tables], "base_lr": cfg.lr}]
-        if tables:
-            groups.append({"params": self.model.field.table_parameters(), "base_lr": cfg.lr_grid, "eps": 1e-15})
+        tables = self.model.field.table_parameters()
+        ids = {id(p) for p, _, _ in tables}
+        groups = [{"params": [p for p in self.model.parameters() if id(p) not in ids], "base_lr": cfg.lr}]
+        groups += [{"params": [p], "base_lr": (cfg.lr_sdf if kind == "sdf" else cfg.lr_grid) * scale, "eps": 1e-15}
+                   for p, kind, scale in tables]
         self.optim = torch.optim.Adam(groups, lr=cfg.lr, betas=(0.9, 0.99), fused=True)
         self.gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.step = 0
