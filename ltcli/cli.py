@@ -531,6 +531,8 @@ def run_cmd(
 
     from stages import evaluate, extract_mesh, factorize, fit_surface, relight, visibility
 
+    from ltcli.workspace import key_metrics
+
     if until is not None and until not in CHAIN:
         raise LtraceError(f"--until must be one of {', '.join(CHAIN)}; got {until!r}")
     console = Console()
@@ -555,7 +557,7 @@ def run_cmd(
             cached = art.ref in before
             rows[name][1:] = ["[cyan]cached[/]" if cached else "[green]done[/]", art.ref,
                               f"{time.perf_counter() - t0:.1f}",
-                              ", ".join(f"{k}={_fmt(v)}" for k, v in _key_metrics(art.metrics).items())]
+                              ", ".join(f"{k}={_fmt(v)}" for k, v in key_metrics(art.stage, art.metrics).items())]
             results[name] = art
         console.print(table())
 
@@ -565,7 +567,7 @@ def run_cmd(
     ws = resolve_target(target, workspace)
     ds_art = ws.resolve_input("dataset")
     rows["ingest"][1:] = ["[green]ready[/]", ds_art.ref, f"{time.perf_counter() - t0:.1f}",
-                          f"views={ds_art.metrics.get('views')}"]
+                          ", ".join(f"{k}={_fmt(v)}" for k, v in key_metrics("dataset", ds_art.metrics).items())]
     plan = [
         ("fit-surface", lambda: fit_surface.run(ws, {"preset": preset, "force": force})),
         ("extract-mesh", lambda: extract_mesh.run(ws, {"force": force})),
@@ -591,12 +593,6 @@ def run_cmd(
 
 _ARTIFACT_OF = {"ingest": "dataset", "fit-surface": "surface", "extract-mesh": "mesh", "visibility": "visibility",
                 "factorize": "factors", "relight": "relight", "evaluate": "eval"}
-
-
-def _key_metrics(metrics: dict, n: int = 3) -> dict:
-    """The first ``n`` scalar metrics of a manifest, for overview tables."""
-    scalars = [(k, v) for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)]
-    return dict(scalars[:n])
 
 
 def _run_relight(ws, relight_stage, probes: Optional[list[str]], force: bool):
@@ -633,7 +629,7 @@ def status_cmd(
     from rich.console import Console
     from rich.table import Table
 
-    from ltcli.workspace import Workspace, get_current
+    from ltcli.workspace import Workspace, get_current, key_metrics
 
     if target is None:
         ws = get_current()
@@ -650,7 +646,7 @@ def status_cmd(
         table.add_column(col)
     colors = {"current": "green", "stale": "yellow", "superseded": "dim", "missing": "red"}
     for r in rows:
-        metrics = ", ".join(f"{k}={_fmt(v)}" for k, v in list(r.get("metrics", {}).items())[:4])
+        metrics = ", ".join(f"{k}={_fmt(v)}" for k, v in key_metrics(r["stage"], r.get("metrics", {})).items())
         inputs = " ".join(r.get("inputs", {}).values())
         wall = r.get("wall_s")
         table.add_row(r["stage"], r["version"] or "-", f"[{colors[r['state']]}]{r['state']}[/]", inputs,

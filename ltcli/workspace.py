@@ -69,6 +69,16 @@ STAGES: dict[str, tuple[str, ...]] = {
     "relight": ("factors",),
     "eval": ("dataset", "surface", "mesh", "visibility", "factors", "relight"),
 }
+#: the metrics ``ltrace status`` and ``ltrace run`` show per stage (when present)
+KEY_METRICS: dict[str, tuple[str, ...]] = {
+    "dataset": ("views", "width", "height", "normalization"),
+    "surface": ("test_psnr", "test_ssim", "iters", "wall_s"),
+    "mesh": ("chamfer_l1_pct", "normal_consistency", "fscore", "faces"),
+    "visibility": ("method", "rays", "rays_per_s", "mean_visibility"),
+    "factors": ("brdf_model", "albedo_psnr_aligned", "rerender_psnr", "light_corr"),
+    "relight": ("seconds_per_view", "hit_pixels"),
+    "eval": ("records",),
+}
 WORKSPACE_MARKER = ".ltrace-workspace"
 _VERSION_RE = re.compile(r"^v(\d{3,})$")
 
@@ -443,6 +453,11 @@ class Workspace:
                     "wall_s": art.manifest["timings"].get("total"),
                 })
         return rows
+
+
+def key_metrics(stage: str, metrics: dict) -> dict:
+    """The metrics of ``KEY_METRICS[stage]`` that ``metrics`` has, in that order."""
+    return {k: metrics[k] for k in KEY_METRICS.get(stage, ()) if k in metrics}
 
 
 def _version_num(version: str) -> int:
