@@ -314,7 +314,7 @@ def bench_visibility_cmd(
                                               "built-ins + cow + rocker-arm (--quick: blocks + cow)."),
     quick: bool = typer.Option(False, "--quick", help="Fewer points, a 96^3 grid, no 512x512 view."),
     json_path: Optional[Path] = typer.Option(None, "--json", help="Also write the records to this JSON file."),
-    out: Path = typer.Option(Path("bench/visibility"), "--out", help="Folder for results.md/.csv/.json and PNGs."),
+    out: Path = typer.Option(Path("runs/bench/visibility"), "--out", help="Folder for results.md/.csv/.json and PNGs."),
     data: Optional[Path] = typer.Option(None, "--data", help="Data root (default $LTRACE_DATA or ../shared/data)."),
 ) -> None:
     """L-Tracing (both rules, 5-80 iterations, adaptive, relaxed), volume integration and Embree, scored against
