@@ -11,7 +11,7 @@ import torch
 from ltcli.errors import LtraceError
 from ltcli.sdf.base import SDF
 from ltcli.sdf.grid import GridSDF
-from ltcli.tracing.ltrace_numba import march_numba
+from ltcli.tracing.ltrace_numba import grid_values, march_numba
 from ltcli.tracing.ltrace_torch import march_torch
 from ltcli.tracing.pairs import make_pairs
 from ltcli.tracing.params import ARRIVED, HIT_SELF, TIMEOUT_VISIBLE, LTraceParams
@@ -77,6 +77,7 @@ def trace_visibility(sdf: SDF, points: np.ndarray, normals: np.ndarray, dirs: np
         if not np.isfinite(a).all():
             raise LtraceError(f"{name} hold NaN or inf")
     be = choose_backend(sdf, backend)
+    cpu_grid = isinstance(sdf, GridSDF) and sdf.values.device.type == "cpu"  # f(x) from the same lookup code
     n_pts, n_l = points.shape[0], dirs.shape[0]
     vis = np.zeros((n_pts, n_l), np.uint8)
     steps = np.zeros((n_pts, n_l), np.uint16)
@@ -87,7 +88,10 @@ def trace_visibility(sdf: SDF, points: np.ndarray, normals: np.ndarray, dirs: np
         dirs_t = torch.as_tensor(dirs, device=dev)
     for s in range(0, n_pts, step_pts):
         sl = slice(s, min(s + step_pts, n_pts))
-        fx = _sdf_at(sdf, points[sl]) if params.rule == "converge" else np.zeros(sl.stop - sl.start, np.float32)
+        if params.rule != "converge":
+            fx = np.zeros(sl.stop - sl.start, np.float32)
+        else:
+            fx = grid_values(sdf, points[sl]) if cpu_grid else _sdf_at(sdf, points[sl])  # type: ignore[arg-type]
         if be == "numba":
             status[sl], steps[sl] = march_numba(sdf, points[sl], normals[sl], dirs, fx, params)  # type: ignore[arg-type]
         else:

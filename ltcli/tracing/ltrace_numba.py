@@ -262,3 +262,19 @@ def sphere_trace_numba(grid: GridSDF, origins: np.ndarray, dirs: np.ndarray, t0:
                    t_out.copy(), np.ascontiguousarray(np.nan_to_num(t1, nan=-1.0), dtype=np.float32), int(iters),
                    f32(eps), f32(grid.lipschitz), hit, t_out)
     return hit, t_out
+
+
+@njit(parallel=True, cache=True)
+def _lookup_kernel(g, bound, scale, rm1, pts, out):
+    for i in prange(pts.shape[0]):
+        out[i] = _lookup(g, bound, scale, rm1, pts[i, 0], pts[i, 1], pts[i, 2])
+
+
+def grid_values(grid: GridSDF, points: np.ndarray) -> np.ndarray:
+    """The grid SDF at points (P,3) -> (P,) float32 (CPU; same formula as ``GridSDF.__call__``)."""
+    g = np.ascontiguousarray(grid.values.detach().cpu().numpy(), dtype=np.float32)
+    out = np.zeros(points.shape[0], np.float32)
+    f32 = np.float32
+    _lookup_kernel(g, f32(grid.bound), f32((grid.res - 1) / (2.0 * grid.bound)), f32(grid.res - 1),
+                   np.ascontiguousarray(points, dtype=np.float32), out)
+    return out
