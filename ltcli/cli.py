@@ -521,6 +521,8 @@ def run_cmd(
     until: Optional[str] = typer.Option(None, "--until", help=f"Stop after this stage ({', '.join(CHAIN)})."),
     probe: Optional[list[str]] = typer.Option(None, "--probe", help="Relight probes (default: every probe the "
                                               "dataset has relit ground truth for, found via $LTRACE_PROBES)."),
+    overrides: Optional[list[str]] = typer.Option(None, "--set", help="Stage parameter override STAGE.KEY=VALUE "
+                                                  "(VALUE read as JSON when it parses), e.g. --set fit-surface.iters=600."),
     force: bool = ForceOpt,
 ) -> None:
     """Run every stage of the chain, with cache hits for what is current."""
@@ -535,6 +537,7 @@ def run_cmd(
 
     if until is not None and until not in CHAIN:
         raise LtraceError(f"--until must be one of {', '.join(CHAIN)}; got {until!r}")
+    sets = _parse_overrides(overrides or [])
     console = Console()
     rows: dict[str, list[str]] = {name: [name, "[dim]waiting[/]", "", "", ""] for name in CHAIN}
 
@@ -569,12 +572,13 @@ def run_cmd(
     rows["ingest"][1:] = ["[green]ready[/]", ds_art.ref, f"{time.perf_counter() - t0:.1f}",
                           ", ".join(f"{k}={_fmt(v)}" for k, v in key_metrics("dataset", ds_art.metrics).items())]
     plan = [
-        ("fit-surface", lambda: fit_surface.run(ws, {"preset": preset, "force": force})),
-        ("extract-mesh", lambda: extract_mesh.run(ws, {"force": force})),
-        ("visibility", lambda: visibility.run(ws, {"sdf": "surface", "views": "train", "force": force})),
-        ("factorize", lambda: factorize.run(ws, {"preset": preset}, force=force)),
-        ("relight", lambda: _run_relight(ws, relight, probe, force)),
-        ("evaluate", lambda: evaluate.run(ws, {"force": force})),
+        ("fit-surface", lambda: fit_surface.run(ws, {"preset": preset, **sets["fit-surface"], "force": force})),
+        ("extract-mesh", lambda: extract_mesh.run(ws, {**sets["extract-mesh"], "force": force})),
+        ("visibility", lambda: visibility.run(ws, {"sdf": "surface", "views": "train", **sets["visibility"],
+                                                   "force": force})),
+        ("factorize", lambda: factorize.run(ws, {"preset": preset, **sets["factorize"]}, force=force)),
+        ("relight", lambda: _run_relight(ws, relight, probe, sets["relight"], force)),
+        ("evaluate", lambda: evaluate.run(ws, {**sets["evaluate"], "force": force})),
     ]
     for name, fn in plan:
         if until is not None and CHAIN.index(name) > CHAIN.index(until):
@@ -595,7 +599,25 @@ _ARTIFACT_OF = {"ingest": "dataset", "fit-surface": "surface", "extract-mesh": "
                 "factorize": "factors", "relight": "relight", "evaluate": "eval"}
 
 
-def _run_relight(ws, relight_stage, probes: Optional[list[str]], force: bool):
+def _parse_overrides(items: list[str]) -> dict[str, dict]:
+    """``STAGE.KEY=VALUE`` strings -> {stage: {key: value}} for every stage of the chain."""
+    import json
+
+    out: dict[str, dict] = {name: {} for name in CHAIN}
+    for item in items:
+        key, eq, value = item.partition("=")
+        stage, dot, name = key.partition(".")
+        if not eq or not dot or stage not in CHAIN or stage == "ingest":
+            raise LtraceError(f"--set {item!r}: expected STAGE.KEY=VALUE with STAGE one of "
+                              f"{', '.join(CHAIN[1:])}")
+        try:
+            out[stage][name] = json.loads(value)
+        except json.JSONDecodeError:
+            out[stage][name] = value
+    return out
+
+
+def _run_relight(ws, relight_stage, probes: Optional[list[str]], extra: dict, force: bool):
     """Relight under ``probes``, default the probes the dataset has relit ground truth for
     (``<name>.exr`` / ``<name>.hdr`` resolved like ``--probe``); None when there are none to find."""
     from ltcli.dataset import Dataset
@@ -614,7 +636,7 @@ def _run_relight(ws, relight_stage, probes: Optional[list[str]], force: bool):
                     continue
         if not probes:
             return None
-    return relight_stage.run(ws, {"probes": probes, "force": force})
+    return relight_stage.run(ws, {"probes": probes, **extra, "force": force})
 
 
 # ---------------------------------------------------------------------------- status
