@@ -27,14 +27,25 @@ llvm:
 test: setup
 	$(PY) tests/run_pytest.py
 
-demo: setup
-	$(LTRACE) demo
+# The demo: a small built-in scene through the whole chain (ingest -> ... -> evaluate), sized to
+# finish in about 10 minutes on a 2-core CPU. Outputs under runs/blocks; probes from LTRACE_DATA.
+PROBES     := $(LTRACE_DATA)/probes/blender_studiolights
+DEMO_SCENE ?= builtin:blocks?views=40&eval_views=4&res=64&spp=16&test_probes=$(PROBES)
+DEMO_SETS  ?= --set fit-surface.iters=800 --set factorize.iters=300
 
+demo: setup
+	LTRACE_PROBES="$(PROBES)" $(LTRACE) run '$(DEMO_SCENE)' --preset fast $(DEMO_SETS)
+
+# Benchmarks print tables (speed is never asserted in tests). Heavy: tens of minutes.
 bench: setup
-	$(LTRACE) bench all
+	$(LTRACE) bench ingest
+	$(LTRACE) bench synth
+	$(LTRACE) bench visibility
+	$(LTRACE) bench relight --probe $(PROBES)/city.exr
+	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 4 --iters 2000
 
 eval: setup
-	$(LTRACE) eval-report
+	@echo "make eval: the evaluation chain over the built-in scenes is not built yet (relight/evaluate issue)"; exit 1
 
 clean:
 	rm -rf runs reports/cache .pytest_cache
