@@ -14,6 +14,9 @@ from ltcli.factorize.train import FactorizeConfig, fit, predict
 from ltcli.io.images import linear_to_srgb
 from ltcli.lights import LightGrid
 from ltcli.metrics.image import align_per_channel, psnr
+from single_thread import one_thread  # noqa: F401  (fixture)
+
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 GRID = LightGrid(16, 32)
 
@@ -111,3 +114,17 @@ def test_specular_scene_needs_the_specular_model():
             alpha, f0 = out["params"].mean(0).tolist()
             assert 0.1 < alpha < 0.4 and 0.3 < f0 < 0.7, (alpha, f0)
     assert errs["ggx"] > errs["lambert"] + 3.0, errs
+
+
+@pytest.mark.parametrize("coat,expected", [(None, "lambert"), ((0.15, 0.6), "ggx")])
+def test_auto_picks_the_cheapest_model_that_explains_the_scene(coat, expected):
+    from ltcli.factorize.select import select_model
+
+    samples, _ = oracle_samples(GRID, n_sphere=1200, n_disk=800, seed=3, ggx=coat)
+    g = torch.Generator().manual_seed(0)
+    perm = torch.randperm(len(samples), generator=g)
+    train, val = samples.subset(perm[200:]), samples.subset(perm[:200])
+    cfg = FactorizeConfig(iters=200, rays=512, albedo_smooth=0.05, jitter_std=0.05)
+    res, report = select_model(train, val, GRID, cfg)
+    assert report["chosen"] == expected == res.model.kind, report
+    assert set(report["val_error"]) <= {"lambert", "ggx"} and len(report["steps"]) >= 1

@@ -19,6 +19,9 @@ from ltcli.sdf.analytic import Sphere
 from ltcli.workspace import Workspace
 from stages import factorize, ingest
 from test_relight_views import _camera
+from single_thread import one_thread  # noqa: F401  (fixture)
+
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 RES = 24
 GRID = LightGrid(8, 16)
