@@ -24,6 +24,7 @@ from single_thread import one_thread  # noqa: F401  (fixture)
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 RES = 24
+EDGE: dict = {}
 GRID = LightGrid(8, 16)
 ALBEDO = np.array([0.6, 0.4, 0.2])
 EYES = {"train_000": [2.5, 0, 0.5], "train_001": [0, 2.5, 0.5], "train_002": [-2.5, 0.3, 0.8],
@@ -51,6 +52,10 @@ def _scene(root):
         img[:, 3] = 0.0
         img[hits.pixel, :3] = rgb
         img[hits.pixel, 3] = 1.0
+        if name == "train_000":     # one edge-like pixel: 75 % coverage (ingest composites it on white)
+            k = hits.pixel[0]
+            img[k, 3] = 0.75
+            EDGE.update(pixel=int(k), radiance=rgb[0].copy())
         a = img[:, 3].reshape(RES, RES, 1)
         d = root / name
         d.mkdir(parents=True)
@@ -138,3 +143,14 @@ def test_bad_input_is_a_one_line_error(factors, tmp_path):
     empty.ensure()
     with pytest.raises(LtraceError):
         factorize.run(empty, {})
+
+
+def test_partial_coverage_pixels_are_uncomposited(factors):
+    from ltcli.dataset import Dataset
+    from ltcli.factorize.inputs import load_view
+
+    ws, _ = factors
+    ds = Dataset(ws.resolve_input("dataset"))
+    samples, _ = load_view(ds, ws.resolve_input("visibility").path, "train_000", GRID, 0)
+    row = (samples.pixel == EDGE["pixel"]).nonzero()[0, 0]
+    np.testing.assert_allclose(samples.rgb[row].numpy(), EDGE["radiance"], rtol=2e-3)

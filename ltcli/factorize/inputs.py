@@ -6,7 +6,10 @@ N.x N.y N.z (unit normal) and ``hit`` (1 where the pixel's ray hits the surface)
 ``views/<view>/vis.exr`` with half channels ``vis.000`` .. ``vis.{L-1}`` (V in [0, 1] per light
 texel, row-major lat-long) and header attrs ``ltrace.light_h`` / ``ltrace.light_w``. The maps
 may be coarser than the dataset images by an integer factor; the images are then block-averaged
-to match. A sample is a pixel with hit = 1 and dataset alpha > 0.5.
+to match. A sample is a pixel with hit = 1 and dataset alpha > 0.5. Its colour is
+un-composited from the dataset background, rgb = (image - (1 - alpha) background) / alpha, the
+surface's own radiance at pixels the silhouette only partly covers (at 64 x 64 these edge
+pixels cost a Lambert re-render ~3 dB when taken as they are; measured on builtin blocks).
 """
 
 from __future__ import annotations
@@ -84,7 +87,9 @@ def load_view(dataset: Dataset, vis_dir: Path, name: str, grid: LightGrid, index
     wo = eye[None] - p
     wo = wo / np.maximum(np.linalg.norm(wo, axis=-1, keepdims=True), 1e-12)
     vis = np.stack([vis_ch[c].reshape(-1)[idx] for c in names], -1)
-    rgb = rgba[..., :3].reshape(-1, 3)[idx]
+    alpha = rgba[..., 3].reshape(-1)[idx, None]
+    bg = np.asarray(dataset.background, np.float32)[None]
+    rgb = np.clip((rgba[..., :3].reshape(-1, 3)[idx] - (1.0 - alpha) * bg) / alpha, 0.0, None)
     samples = SurfaceSamples(
         torch.as_tensor(p, dtype=torch.float32), torch.as_tensor(n, dtype=torch.float32),
         torch.as_tensor(wo, dtype=torch.float32), torch.as_tensor(rgb, dtype=torch.float32),
