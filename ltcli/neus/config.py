@@ -67,7 +67,7 @@ def preset(name: str) -> TrainConfig:
     if name == "fast":
         return TrainConfig(preset="fast", iters=3000, batch_rays=512, lr=5e-3, lr_grid=2e-2, warmup_frac=0.02,
                            anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048, smooth_weight=1e-3,
-                           field=FieldConfig(kind="grid"),
+                           ckpt_every=100, field=FieldConfig(kind="grid"),
                            render=RenderConfig(n_samples=48, n_importance=48, up_sample_steps=3))
     if name == "paper":
         return TrainConfig(preset="paper", iters=150_000, batch_rays=1024, lr=5e-4, lr_grid=5e-4, lr_sdf=5e-4,
