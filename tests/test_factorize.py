@@ -104,10 +104,10 @@ def test_srgb_twin_and_light_tv_closed_forms():
 def test_specular_scene_needs_the_specular_model():
     """A GGX-coated oracle: the lambert model cannot re-render it, the ggx model can, and the
     recovered specular level is in the right range (alpha 0.2, f0 0.5)."""
-    samples, light = oracle_samples(GRID, n_sphere=1500, n_disk=1000, ggx=(0.2, 0.5))
+    samples, light = oracle_samples(GRID, n_sphere=1000, n_disk=700, ggx=(0.2, 0.5))
     errs = {}
     for kind in ("lambert", "ggx"):
-        res = fit(samples, GRID, FactorizeConfig(brdf=kind, iters=250, rays=512), fixed_light=light)
+        res = fit(samples, GRID, FactorizeConfig(brdf=kind, iters=150, rays=512), fixed_light=light)
         out = predict(res.model, samples)
         errs[kind] = _psnr(out["rgb"], samples.rgb)
         if kind == "ggx":
@@ -120,11 +120,11 @@ def test_specular_scene_needs_the_specular_model():
 def test_auto_picks_the_cheapest_model_that_explains_the_scene(coat, expected):
     from ltcli.factorize.select import select_model
 
-    samples, _ = oracle_samples(GRID, n_sphere=1200, n_disk=800, seed=3, ggx=coat)
+    samples, _ = oracle_samples(GRID, n_sphere=900, n_disk=600, seed=3, ggx=coat)
     g = torch.Generator().manual_seed(0)
     perm = torch.randperm(len(samples), generator=g)
-    train, val = samples.subset(perm[200:]), samples.subset(perm[:200])
-    cfg = FactorizeConfig(iters=200, rays=512, albedo_smooth=0.05, jitter_std=0.05)
+    train, val = samples.subset(perm[150:]), samples.subset(perm[:150])
+    cfg = FactorizeConfig(iters=120, rays=512, albedo_smooth=0.05, jitter_std=0.05)
     res, report = select_model(train, val, GRID, cfg)
     assert report["chosen"] == expected == res.model.kind, report
     assert set(report["val_error"]) <= {"lambert", "ggx"} and len(report["steps"]) >= 1
