@@ -117,8 +117,9 @@ def run_job(job: RelightJob, out: Path,
             bar.advance(task)
     for q, light in zip(job.probes, probe_lights):
         write_image(out / "lights" / f"{q.name}.exr", light.reshape(job.grid.h, job.grid.w, 3))
-    header = [probe_swatch(job.learned, job.train_grid.h, job.train_grid.w, 128)] + \
-             [probe_swatch(light, job.grid.h, job.grid.w, 128) for light in probe_lights]
+    width = min(128, max(im.shape[1] for row in rows for im in row))       # swatches as wide as the tiles
+    header = [probe_swatch(job.learned, job.train_grid.h, job.train_grid.w, width)] + \
+             [probe_swatch(light, job.grid.h, job.grid.w, width) for light in probe_lights]
     contact_sheet(out / "contact_sheet.png", rows, header)
     metrics: dict = {}
     if counts.get("pairs"):
