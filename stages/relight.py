@@ -51,7 +51,7 @@ from ltcli.relight.stored import stored_view
 from ltcli.relight.views import (HitsFn, VisibilityFn, factorizer_material, ltrace_visibility, mesh_hits,
                                  mesh_reference_visibility, mesh_visibility_fn, sdf_hits, volume_visibility_fn)
 from ltcli.sdf.grid import GridSDF
-from ltcli.sdf.mesh_sdf import mesh_to_grid
+from ltcli.sdf.mesh_sdf import GT_GRID_BOUND, mesh_to_grid
 from ltcli.sdf.neural import load_surface_sdf
 from ltcli.tracing.mesh import MeshCaster
 from ltcli.tracing.params import LTraceParams
@@ -63,8 +63,6 @@ DEFAULTS: dict[str, Any] = {"probes": [], "rotate": 0.0, "exposure": "none", "vi
                             "iters": None, "filter": "sphere", "visibility_vs_gt": True}
 METHODS = ("ltrace", "mesh", "volume")
 LT_KEYS = ("iters", "rule", "eps", "offset", "start", "relax", "adaptive", "lipschitz", "radius", "delta")
-#: bound of the grid the visibility stage bakes the GT mesh into (stages/visibility.py GT_GRID_BOUND)
-GT_GRID_BOUND = 1.1
 
 
 def _params(params: dict) -> dict:

@@ -30,7 +30,7 @@ from ltcli.lights import LightGrid
 from ltcli.rays import camera_rays
 from ltcli.sdf.base import SDF
 from ltcli.sdf.grid import GridSDF
-from ltcli.sdf.mesh_sdf import mesh_to_grid
+from ltcli.sdf.mesh_sdf import GT_GRID_BOUND, mesh_to_grid
 from ltcli.tracing.camera import trace_surface
 from ltcli.tracing.ltrace import trace_visibility
 from ltcli.tracing.mesh import MeshCaster, mesh_visibility
@@ -44,7 +44,6 @@ LT_KEYS = ("iters", "rule", "eps", "offset", "start", "relax", "adaptive", "lips
 DEFAULTS = {"method": "ltrace", "sdf": "gt-mesh", "views": "all", "shard": "0/1", "lights": "16x32",
             "downscale": 1, "grid_res": 128, "device": "auto",
             **{k: getattr(LTraceParams(), k) for k in LT_KEYS}}
-GT_GRID_BOUND = 1.1  # the normalized GT mesh touches the unit sphere; the baked grid holds it with a margin
 CONVENTION = "latlong +Z up, u=0.5 faces +X (ltcli.lights)"
 
 

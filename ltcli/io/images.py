@@ -165,7 +165,7 @@ def _write_oiio(path: Path, pixels: np.ndarray, fmt: "oiio.TypeDesc | str") -> N
             raise LtraceError(f"cannot write {path}: {one_line(oiio.geterror())}")
         spec = oiio.ImageSpec(w, h, c, fmt)
         spec.attribute("oiio:UnassociatedAlpha", 1)  # write color as given, not un-premultiplied
-        ok = out.open(str(tmp), spec) and out.write_image(pixels)
+        ok = out.open(str(tmp), spec) and out.write_image(np.ascontiguousarray(pixels))
         err = out.geterror()
         out.close()
         if not ok:

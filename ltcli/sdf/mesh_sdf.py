@@ -29,6 +29,11 @@ from ltcli.errors import LtraceError
 from ltcli.sdf.grid import GridSDF
 
 
+#: half-extent of the grid a normalized ground-truth mesh is baked into: the mesh touches the unit
+#: sphere, the grid holds it with a margin (the visibility and relight stages share it)
+GT_GRID_BOUND = 1.1
+
+
 @njit(cache=True)
 def _point_triangle_dist2(px, py, pz, a, b, c):
     """Squared distance from point p to triangle (a, b, c) (each (3,) float64)."""
