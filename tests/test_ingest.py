@@ -200,8 +200,8 @@ def test_cli_ingest_end_to_end_and_one_line_errors(tmp_path):
     png = src / "train" / "r_1.png"
     png.write_bytes(png.read_bytes()[:60])
     trunc = _cli(["ingest", str(src), "--force"], tmp_path)
-    # libpng itself may print a "libpng error:" line to fd 2 first; ltrace's own message is one line
-    ours = [ln for ln in trunc.stderr.splitlines() if not ln.startswith("libpng")]
-    assert trunc.returncode == 2 and len(ours) == 1 and ours[0].startswith("error: cannot read image")
+    # a truncated PNG is caught before libpng sees it, so ltrace's line is the only one
+    assert trunc.returncode == 2 and trunc.stderr.strip().count("\n") == 0
+    assert trunc.stderr.startswith("error: cannot read image")
     assert "Traceback" not in trunc.stderr
     assert sorted(p.name for p in (ws / "dataset").iterdir() if not p.name.startswith(".lock")) == ["v001"]

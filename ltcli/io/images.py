@@ -81,6 +81,7 @@ def _read(path: str | os.PathLike) -> tuple[np.ndarray, oiio.ImageSpec]:
     p = Path(path)
     if not p.is_file():
         raise LtraceError(f"image not found: {p}")
+    _check_png_complete(p)
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)   # values as stored: no premultiplication
     inp = oiio.ImageInput.open(str(p), config)
@@ -100,6 +101,18 @@ def _read(path: str | os.PathLike) -> tuple[np.ndarray, oiio.ImageSpec]:
     if px.size == 0:
         raise LtraceError(f"image {p} is empty")
     return px, spec
+
+
+def _check_png_complete(path: Path) -> None:
+    """A PNG must end with its IEND chunk; checking first keeps libpng from printing its own
+    error line to stderr for the common case of a truncated file (ours is the only line)."""
+    if path.suffix.lower() != ".png":
+        return
+    with open(path, "rb") as f:
+        f.seek(max(path.stat().st_size - 12, 0))
+        tail = f.read()
+    if len(tail) < 12 or tail[4:8] != b"IEND":
+        raise LtraceError(f"cannot read image {path} (truncated or corrupt?): no PNG end chunk")
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
