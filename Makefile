@@ -31,7 +31,7 @@ test: setup
 # finish in about 10 minutes on a 2-core CPU. Outputs under runs/blocks; probes from LTRACE_DATA.
 PROBES     := $(LTRACE_DATA)/probes/blender_studiolights
 DEMO_SCENE ?= builtin:blocks?views=40&eval_views=4&res=64&spp=16&test_probes=$(PROBES)
-DEMO_SETS  ?= --set fit-surface.iters=800 --set factorize.iters=300
+DEMO_SETS  ?= --set fit-surface.iters=800 --set extract-mesh.resolution=128 --set factorize.iters=300
 
 demo: setup
 	LTRACE_PROBES="$(PROBES)" $(LTRACE) run '$(DEMO_SCENE)' --preset fast $(DEMO_SETS)
