@@ -122,34 +122,33 @@ def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, adaptive,
         sl = np.zeros(LANES, np.float32)
         bud = np.zeros(LANES, np.int32)
         ns = np.zeros(LANES, np.int32)
-        nact = 0
-        for j in range(LANES):  # fill the lanes with the first front-facing pairs
-            while nxt < k1:
-                k = nxt
-                nxt += 1
-                p, q = k // n_l, k % n_l
-                c, t0, slk, bg = _setup(pts, nrm, dirs, fx, p, q, start, r2, adaptive, iters, cap, radius)
-                if c > 0.0:
-                    lk[j] = k
-                    act[j] = True
-                    nact += 1
-                    px0[j], py0[j], pz0[j] = pts[p, 0], pts[p, 1], pts[p, 2]
-                    wx[j], wy[j], wz[j] = dirs[q, 0], dirs[q, 1], dirs[q, 2]
-                    rr[j] = t0
-                    rl[j] = t0
-                    cs[j] = np.float32(c)
-                    sl[j] = slk
-                    bud[j] = bg
-                    wr[j] = relax
-                    fp[j] = _F0
-                    sp[j] = _F0
-                    fl[j] = _F0
-                    ns[j] = 0
-                    break
-        while nact > 0:
+        busy = True
+        while busy:
+            busy = False
             for j in range(LANES):
+                while not act[j] and nxt < k1:  # (re)fill an idle lane with the next front-facing pair
+                    k = nxt
+                    nxt += 1
+                    p, q = k // n_l, k % n_l
+                    c, t0, slk, bg = _setup(pts, nrm, dirs, fx, p, q, start, r2, adaptive, iters, cap, radius)
+                    if c > 0.0:
+                        lk[j] = k
+                        act[j] = True
+                        px0[j], py0[j], pz0[j] = pts[p, 0], pts[p, 1], pts[p, 2]
+                        wx[j], wy[j], wz[j] = dirs[q, 0], dirs[q, 1], dirs[q, 2]
+                        rr[j] = t0
+                        rl[j] = t0
+                        cs[j] = np.float32(c)
+                        sl[j] = slk
+                        bud[j] = bg
+                        wr[j] = relax
+                        fp[j] = _F0
+                        sp[j] = _F0
+                        fl[j] = _F0
+                        ns[j] = 0
                 if not act[j]:
                     continue
+                busy = True
                 k = lk[j]
                 r = rr[j]
                 f = _lookup(g, bound, scale, rm1, px0[j] + r * wx[j], py0[j] + r * wy[j], pz0[j] + r * wz[j])
@@ -181,29 +180,6 @@ def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, adaptive,
                     status[k // n_l, k % n_l] = st
                     steps[k // n_l, k % n_l] = ns[j]
                     act[j] = False
-                    nact -= 1
-                    while nxt < k1:
-                        k = nxt
-                        nxt += 1
-                        p, q = k // n_l, k % n_l
-                        c, t0, slk, bg = _setup(pts, nrm, dirs, fx, p, q, start, r2, adaptive, iters, cap, radius)
-                        if c > 0.0:
-                            lk[j] = k
-                            act[j] = True
-                            nact += 1
-                            px0[j], py0[j], pz0[j] = pts[p, 0], pts[p, 1], pts[p, 2]
-                            wx[j], wy[j], wz[j] = dirs[q, 0], dirs[q, 1], dirs[q, 2]
-                            rr[j] = t0
-                            rl[j] = t0
-                            cs[j] = np.float32(c)
-                            sl[j] = slk
-                            bud[j] = bg
-                            wr[j] = relax
-                            fp[j] = _F0
-                            sp[j] = _F0
-                            fl[j] = _F0
-                            ns[j] = 0
-                            break
 
 
 def march_numba(grid: GridSDF, points: np.ndarray, normals: np.ndarray, dirs: np.ndarray, fx: np.ndarray,
