@@ -127,7 +127,9 @@ def bench_ingest_cmd(
 
     from ltcli.workspace import Workspace
 
-    root = data or Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+    from ltcli.paths import data_root
+
+    root = data or data_root()
     table = Table(title="ltrace bench ingest (target < 30 s wall)")
     for col in ("dataset", "views", "size", "wall s", "cpu s", "img s", "norm s", "load"):
         table.add_column(col, justify="right")
@@ -206,7 +208,9 @@ def bench_fit_surface_cmd(
 
     if threads is not None:
         torch.set_num_threads(threads)
-    root = data or Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+    from ltcli.paths import data_root
+
+    root = data or data_root()
     src = root / "multiview" / scene
     if not src.is_dir():
         raise LtraceError(f"bench fit-surface: no scene folder {src}")
@@ -320,7 +324,6 @@ def bench_visibility_cmd(
     """L-Tracing (both rules, 5-80 iterations, adaptive, relaxed), volume integration and Embree, scored against
     exact visibility (Embree on the GT mesh); prints the table, writes md/CSV/JSON, a Pareto and ablation PNGs."""
     import json
-    import os
 
     from rich.console import Console
     from rich.progress import Progress
@@ -328,7 +331,9 @@ def bench_visibility_cmd(
 
     from ltcli.tracing import bench
 
-    root = data or Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+    from ltcli.paths import data_root
+
+    root = data or data_root()
     root = root if root.is_dir() else None
     present = [m for m in bench.DATA_MESHES if root is not None and (root / "meshes" / f"{m}.obj").is_file()]
     names = list(scene) if scene else (["blocks", *present[:1]] if quick else ["blocks", "thin", "glossy", *present])
@@ -469,9 +474,10 @@ def bench_relight_cmd(
     from ltcli.io.probes import read_probe
     from ltcli.lights import LightGrid
     from ltcli.relight.bench import light_grid_study
+    from ltcli.paths import data_root
     from ltcli.relight.probe import PROBES_ENV, resolve_probe
 
-    data = Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+    data = data_root()
     extra = str(data / "probes" / "blender_studiolights")
     os.environ[PROBES_ENV] = os.pathsep.join(x for x in (os.environ.get(PROBES_ENV, ""), extra) if x)
     path = resolve_probe(probe)

@@ -1,6 +1,5 @@
 """Images: sRGB curve against IEC 61966-2-1, PNG round trips, bad files."""
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -8,6 +7,7 @@ import pytest
 
 from ltcli.errors import LtraceError
 from ltcli.io import images
+from ltcli.paths import data_root
 
 
 def test_srgb_matches_standard_at_known_points():
@@ -115,7 +115,7 @@ def test_bad_writes_raise_and_leave_nothing(tmp_path: Path):
     assert list(tmp_path.iterdir()) == []
 
 
-DATA = Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+DATA = data_root()
 LEGO = DATA / "multiview" / "nerf_synthetic_lego_400" / "train" / "r_0.png"
 
 

@@ -1,6 +1,5 @@
 """Meshes through trimesh: load/save round trip, scenes flattened, bad files."""
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -9,8 +8,9 @@ import trimesh
 
 from ltcli.errors import LtraceError
 from ltcli.io import meshes
+from ltcli.paths import data_root
 
-DATA = Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+DATA = data_root()
 BUNNY = DATA / "meshes" / "stanford-bunny.obj"
 
 

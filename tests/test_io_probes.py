@@ -1,6 +1,5 @@
 """Light probes: validation, exact area resampling, rotation about +Z, real Blender/NeRFactor probes."""
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -9,8 +8,9 @@ import pytest
 from ltcli import lights
 from ltcli.errors import LtraceError
 from ltcli.io import exr, images, probes
+from ltcli.paths import data_root
 
-DATA = Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+DATA = data_root()
 BLENDER = DATA / "probes" / "blender_studiolights"
 NERFACTOR = DATA / "probes" / "nerfactor_16x32"
 PROBE_NAMES = ["city", "courtyard", "forest", "interior", "night", "studio", "sunrise", "sunset"]

@@ -1,7 +1,5 @@
 """Mesh metrics against closed forms: concentric spheres, a mesh against itself, a shifted plane."""
 
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,8 +8,9 @@ import trimesh
 from ltcli.errors import LtraceError
 from ltcli.io import meshes
 from ltcli.metrics.mesh import mesh_metrics
+from ltcli.paths import data_root
 
-DATA = Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+DATA = data_root()
 
 
 def _sphere(r: float) -> trimesh.Trimesh:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -14,8 +13,9 @@ from ltcli.datasets import read_source
 from ltcli.io.images import read_image
 from ltcli.datasets.normalize import Normalization, axes_meeting_point, visual_hull_sphere
 from ltcli.rays import camera_rays
+from ltcli.paths import data_root
 
-DATA = Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+DATA = data_root()
 MV = DATA / "multiview"
 pytestmark = pytest.mark.data
 

@@ -17,6 +17,7 @@ from ltcli import rays
 from ltcli.datasets import detect_format, read_source
 from ltcli.errors import LtraceError
 from ltcli.io import exr, images
+from ltcli.paths import data_root
 from ltcli.synth import SynthOptions, cache, scenes, sky, synthesize
 from ltcli.synth.render import Renderer
 from ltcli.synth.views import View
@@ -196,11 +197,11 @@ def test_contact_sheet_tiles_are_the_views(datasets, tmp_path):
     assert np.abs(sheet[GAP:GAP + RES, GAP:GAP + RES] - expected).max() <= 1 / 255 + 1e-6
 
 
-BUNNY = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "meshes" / "stanford-bunny.obj"
+BUNNY = data_root() / "meshes" / "stanford-bunny.obj"
 
 
 @pytest.mark.data
-@pytest.mark.skipif(not BUNNY.is_file(), reason="needs ../shared/data/meshes/stanford-bunny.obj")
+@pytest.mark.skipif(not BUNNY.is_file(), reason="needs $LTRACE_DATA/meshes/stanford-bunny.obj")
 def test_open_scanned_mesh_renders_and_says_it_is_open(tmp_path):
     """The Stanford bunny is open at its base: it is rendered anyway and recorded as not watertight."""
     out = synthesize(tmp_path / "bunny", SynthOptions(scene=None, mesh=str(BUNNY), views=1, eval_views=1, res=16,

@@ -22,13 +22,14 @@ from rich.table import Table
 from ltcli.errors import LtraceError
 from ltcli.synth.variant import llvm_works
 from ltcli.synth.writer import SynthOptions, synthesize
+from ltcli.paths import data_root
 
 TARGET_S = 300.0
 
 
 def default_probe_dir() -> Path | None:
     """``$LTRACE_DATA/probes/blender_studiolights`` (default data root ``../shared/data``), if present."""
-    root = Path(os.environ.get("LTRACE_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data"))
+    root = data_root()
     d = root / "probes" / "blender_studiolights"
     return d if d.is_dir() else None
 
