@@ -412,7 +412,7 @@ def factorize_cmd(
     art = factorize.run(ws, {"brdf": brdf, "preset": preset, "iters": iters, "rays": rays, "weights": weights,
                              "albedo_smooth": albedo_smooth, "brdf_smooth": brdf_smooth, "jitter": jitter,
                              "prior": str(prior) if prior else None, "seed": seed, "device": device,
-                             "from": from_}, force=force)
+                             "from": from_, "force": force})
     m = art.metrics
     parts = [f"{k} {m[k]:.2f}" for k in ("rerender_psnr", "albedo_psnr_raw", "albedo_psnr_aligned", "light_corr")
              if k in m]
@@ -582,7 +582,7 @@ def run_cmd(
         ("extract-mesh", lambda: extract_mesh.run(ws, {**sets["extract-mesh"], "force": force})),
         ("visibility", lambda: visibility.run(ws, {"sdf": "surface", "views": "train", **sets["visibility"],
                                                    "force": force})),
-        ("factorize", lambda: factorize.run(ws, {"preset": preset, **sets["factorize"]}, force=force)),
+        ("factorize", lambda: factorize.run(ws, {"preset": preset, **sets["factorize"], "force": force})),
         ("relight", lambda: _run_relight(ws, relight, probe, sets["relight"], force)),
         ("evaluate", lambda: evaluate.run(ws, {**sets["evaluate"], "force": force})),
     ]

@@ -168,8 +168,11 @@ def _write_outputs(out: Path, model: Factorizer, samples: SurfaceSamples, maps: 
     return pred
 
 
-def run(ws: Workspace, params: dict, force: bool = False) -> Artifact:
-    """Factorize the newest current visibility artifact (or ``params['from']``)."""
+def run(ws: Workspace, params: dict) -> Artifact:
+    """Factorize the newest current visibility artifact (or ``params['from']``); ``params['force']``
+    reruns even when a current artifact with the same parameters exists."""
+    params = dict(params)
+    force = bool(params.pop("force", False))
     p = _params(params)
     vis_art = ws.resolve_input("visibility", p["from"])
     ds_art = ws.resolve_input("dataset", p["dataset"])

@@ -131,6 +131,9 @@ def test_checkpoint_reloads_the_same_factors(factors):
     ws, _ = factors
     again = factorize.run(ws, {"brdf": "lambert", "iters": 60, "rays": 256})
     assert again.ref == art.ref
+    # force travels inside params (as for every stage) and is not a stored parameter
+    forced = factorize.run(ws, {"brdf": "lambert", "iters": 60, "rays": 256, "force": True})
+    assert forced.ref != art.ref and "force" not in forced.params
 
 
 def test_bad_input_is_a_one_line_error(factors, tmp_path):
