@@ -1,4 +1,6 @@
-"""Mesh metrics against closed forms: concentric spheres, a mesh against itself, a shifted plane."""
+"""Mesh metrics against closed forms: concentric spheres, a cube in a larger cube, a mesh against
+itself, a shifted plane; closest points against trimesh's exhaustive search; standard errors
+against the spread over seeds."""
 
 
 import numpy as np
@@ -7,7 +9,9 @@ import trimesh
 
 from ltcli.errors import LtraceError
 from ltcli.io import meshes
-from ltcli.metrics.mesh import mesh_metrics
+from scipy.integrate import dblquad
+
+from ltcli.metrics.mesh import SurfaceIndex, mesh_metrics
 from ltcli.paths import data_root
 
 DATA = data_root()
@@ -59,6 +63,51 @@ def test_bad_inputs():
         mesh_metrics(empty, _sphere(1.0), n_samples=10)
     with pytest.raises(LtraceError, match="threshold"):
         mesh_metrics(_sphere(1.0), _sphere(1.0), n_samples=10, threshold=0.0)
+
+
+def test_cube_in_a_larger_cube_closed_form():
+    """GT cube of half-size a, pred cube of half-size b = a + e, both centred. Completeness = e
+    exactly (the parallel face is closest). A pred point (b, y, z) is at sqrt(e^2 + u^2 + v^2)
+    from the GT cube, u = max(|y| - a, 0), v = max(|z| - a, 0): face centre, edge strips, corners."""
+    a, e = 0.5, 0.1
+    b = a + e
+    gt, pred = trimesh.creation.box(extents=(2 * a,) * 3), trimesh.creation.box(extents=(2 * b,) * 3)
+    w_face, w_strip, w_corner = (a / b) ** 2, 2 * (a / b) * (e / b), (e / b) ** 2
+    strip = e / 2 * (np.sqrt(2) + np.arcsinh(1.0))                       # mean of sqrt(e^2+u^2), u in [0,e]
+    corner = e * dblquad(lambda u, v: np.sqrt(1 + u * u + v * v), 0, 1, 0, 1)[0]
+    acc = w_face * e + w_strip * strip + w_corner * corner
+    tau = 1.2 * e                                                        # below tau: u < e sqrt(0.44)
+    prec = w_face + w_strip * np.sqrt(0.44) + w_corner * np.pi * 0.44 / 4
+    m = mesh_metrics(pred, gt, n_samples=40000, threshold=tau)
+    assert m.completeness == pytest.approx(e, abs=1e-9)
+    assert m.accuracy == pytest.approx(acc, abs=4 * m.chamfer_l1_se * 2)
+    assert m.chamfer_l1 == pytest.approx(0.5 * (acc + e), abs=4 * m.chamfer_l1_se)
+    assert m.recall == 1.0 and m.precision == pytest.approx(prec, abs=4 * np.sqrt(prec * (1 - prec) / 40000))
+    assert m.fscore == pytest.approx(2 * prec / (1 + prec), abs=4 * m.fscore_se)
+
+
+def test_closest_points_match_exhaustive_search():
+    """Query points near and far from a bumpy sphere (inside, outside, at the centre): the
+    k-d tree candidates give trimesh's exhaustive closest-point distances."""
+    m = trimesh.creation.icosphere(subdivisions=4, radius=0.5)
+    v = m.vertices
+    m.vertices = v * (1 + 0.05 * np.sin(9 * v[:, :1]) * np.cos(7 * v[:, 1:2]))
+    q = np.random.default_rng(3).uniform(-0.8, 0.8, (400, 3))
+    d, face = SurfaceIndex(m, n_index=20000).query(q)
+    _, d_exact, _ = trimesh.proximity.closest_point(m, q)
+    assert np.abs(d - d_exact).max() < 1e-6
+    tri = m.triangles[face]
+    closest = trimesh.triangles.closest_point(tri, q)
+    assert np.allclose(np.linalg.norm(closest - q, axis=1), d)          # the face returned holds it
+
+
+def test_standard_errors_match_the_spread_over_seeds():
+    gt, pred = trimesh.creation.box(extents=(1.0,) * 3), trimesh.creation.box(extents=(1.1, 1.2, 1.3))
+    runs = [mesh_metrics(pred, gt, n_samples=1500, seed=s, threshold=0.08, index_samples=20000) for s in range(16)]
+    for key in ("chamfer_l1", "fscore", "normal_consistency"):
+        spread = np.std([getattr(r, key) for r in runs], ddof=1)
+        se = np.mean([getattr(r, key + "_se") for r in runs])
+        assert 0.5 < spread / se < 2.0, (key, spread, se)
 
 
 @pytest.mark.data

@@ -1,20 +1,26 @@
 """Mesh metrics: Chamfer-L1, normal consistency and F-score between a predicted and a
-ground-truth triangle mesh, from exact point-to-surface distances of area-uniform samples.
+ground-truth triangle mesh, from point-to-surface distances of area-uniform samples.
 
 Both meshes are in one frame and one unit (the dataset's normalized frame, or the GT mesh's
 units); distances are reported in that unit and Chamfer also as a percentage of the GT
-bounding-box diagonal, so numbers compare across scenes.
+bounding diameter (the diagonal of its axis-aligned bounding box), so numbers compare across scenes.
 
-For n samples on each surface (area-uniform, seeded), with d(x, M) the exact distance from x
-to the closest point of mesh M (``trimesh.proximity.closest_point``, not the nearest sample):
+For n samples on each surface (area-uniform, seeded), with d(x, M) the distance from x to the
+closest point of mesh M (a point on a triangle, not the nearest sample; see ``SurfaceIndex``):
 
 - accuracy = mean over pred samples of d(x, GT); completeness = mean over GT samples of d(x, pred)
 - **Chamfer-L1** = (accuracy + completeness) / 2 (plain distances, not squared)
 - **normal consistency** = mean over both directions of |n(x) . n(closest point)| with face
   normals, orientation-free (1 = same tangent planes)
-- **F-score** at threshold tau (default 1 % of the GT bounding-box diagonal):
+- **F-score** at threshold tau (default 1 % of the GT bounding diameter):
   precision = fraction of pred samples with d < tau, recall = same for GT samples,
   F = 2PR / (P + R) (0 when both are 0).
+
+Statistical error: the metrics are Monte-Carlo means over n samples per side, so each comes
+with its standard error (``*_se``): std(d)/sqrt(n) for accuracy and completeness, their
+combination for Chamfer, sqrt(p(1-p)/n) for precision and recall and the first-order
+(delta-method) propagation for F. At the default n = 100,000 the Chamfer standard error is
+about 0.3 % of its value (std(d) ~ mean(d) on fitted meshes).
 """
 
 from __future__ import annotations
@@ -23,25 +29,31 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import trimesh
-from rich.progress import track
+from numba import njit, prange
+from scipy.spatial import cKDTree
 
 from ltcli.errors import LtraceError
 
-DEFAULT_SAMPLES = 50_000
+DEFAULT_SAMPLES = 100_000
 DEFAULT_THRESHOLD_FRACTION = 0.01
-_CHUNK = 5_000
+INDEX_SAMPLES = 200_000
+CANDIDATES = 24
 
 
 @dataclass(frozen=True)
 class MeshMetrics:
-    """Mesh comparison; distances in mesh units, ``*_pct`` in % of ``gt_diagonal``."""
+    """Mesh comparison; distances in mesh units, ``*_pct`` in % of ``gt_diagonal``; ``*_se``
+    are standard errors of the Monte-Carlo estimates (same units as the metric)."""
 
     chamfer_l1: float
     chamfer_l1_pct: float
+    chamfer_l1_se: float
     accuracy: float
     completeness: float
     normal_consistency: float
+    normal_consistency_se: float
     fscore: float
+    fscore_se: float
     precision: float
     recall: float
     threshold: float
@@ -50,6 +62,83 @@ class MeshMetrics:
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
+
+
+@njit(cache=True)
+def _point_triangle_sq(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+    """Squared distance from p to triangle abc (Ericson, Real-Time Collision Detection 5.1.5)."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = ab @ ap, ac @ ap
+    if d1 <= 0.0 and d2 <= 0.0:
+        q = a
+    else:
+        bp = p - b
+        d3, d4 = ab @ bp, ac @ bp
+        cp = p - c
+        d5, d6 = ab @ cp, ac @ cp
+        vc, vb, va = d1 * d4 - d3 * d2, d5 * d2 - d1 * d6, d3 * d6 - d5 * d4
+        if d3 >= 0.0 and d4 <= d3:
+            q = b
+        elif d6 >= 0.0 and d5 <= d6:
+            q = c
+        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+            q = a + d1 / (d1 - d3) * ab
+        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+            q = a + d2 / (d2 - d6) * ac
+        elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+            q = b + (d4 - d3) / ((d4 - d3) + (d5 - d6)) * (c - b)
+        else:
+            den = 1.0 / (va + vb + vc)
+            q = a + ab * (vb * den) + ac * (vc * den)
+    e = p - q
+    return e @ e
+
+
+@njit(parallel=True, cache=True)
+def _nearest_candidate(points: np.ndarray, tris: np.ndarray, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For points (n, 3), triangles (F, 3, 3) and candidate faces (n, k): the distance (n,) to the
+    closest candidate triangle and its face index (n,)."""
+    n, k = cand.shape
+    dist = np.empty(n)
+    best = np.empty(n, np.int64)
+    for i in prange(n):
+        dmin, fmin = np.inf, -1
+        for j in range(k):
+            f = cand[i, j]
+            d = _point_triangle_sq(points[i], tris[f, 0], tris[f, 1], tris[f, 2])
+            if d < dmin:
+                dmin, fmin = d, f
+        dist[i], best[i] = np.sqrt(dmin), fmin
+    return dist, best
+
+
+class SurfaceIndex:
+    """Closest points on a triangle mesh, fast: a k-d tree over candidate points tagged with
+    their faces (every face's centroid and its three corners, so that a point near an edge or a
+    vertex finds every face around it, plus ``n_index`` area-uniform samples, so that large faces
+    are represented too); a query takes the faces of the ``k`` nearest candidates and returns the
+    exact closest point among those triangles (a Numba kernel).
+
+    The result is exact whenever the true closest triangle is among the candidates; otherwise it
+    is at most the distance to the nearest candidate point, i.e. too large by less than the
+    candidates' covering radius (~ sqrt(area / n_index)). The tests compare it with trimesh's
+    exhaustive ``closest_point``."""
+
+    def __init__(self, mesh: trimesh.Trimesh, n_index: int = INDEX_SAMPLES, seed: int = 0) -> None:
+        self.triangles = np.ascontiguousarray(mesh.triangles, np.float64)          # (F, 3, 3)
+        n_f = len(self.triangles)
+        pts, face = trimesh.sample.sample_surface(mesh, n_index, seed=seed)
+        corners = self.triangles.reshape(-1, 3)
+        self.face_of = np.concatenate([np.arange(n_f), np.repeat(np.arange(n_f), 3), np.asarray(face)])
+        self.tree = cKDTree(np.concatenate([self.triangles.mean(1), corners, np.asarray(pts)]))
+
+    def query(self, points: np.ndarray, k: int = CANDIDATES) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (n,) from each of ``points`` (n, 3) to the mesh and the index (n,) of the face
+        holding the closest point."""
+        points = np.ascontiguousarray(points, np.float64)
+        _, nn = self.tree.query(points, k=min(k, self.tree.n))
+        cand = np.ascontiguousarray(self.face_of[nn.reshape(len(points), -1)])
+        return _nearest_candidate(points, self.triangles, cand)
 
 
 def _check(mesh: trimesh.Trimesh, what: str) -> None:
@@ -65,23 +154,22 @@ def _sample(mesh: trimesh.Trimesh, n: int, seed: int) -> tuple[np.ndarray, np.nd
     return np.asarray(pts), np.asarray(mesh.face_normals[face])
 
 
-def _to_surface(points: np.ndarray, mesh: trimesh.Trimesh, label: str, progress: bool
+def _to_surface(points: np.ndarray, mesh: trimesh.Trimesh, n_index: int, seed: int
                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Exact distance (n,) from each point to ``mesh`` and the face normal there (n, 3)."""
-    dist = np.empty(len(points))
-    normals = np.empty((len(points), 3))
-    chunks = range(0, len(points), _CHUNK)
-    for i in track(chunks, description=label, disable=not progress, transient=True):
-        _, d, tri = trimesh.proximity.closest_point(mesh, points[i:i + _CHUNK])
-        dist[i:i + _CHUNK] = d
-        normals[i:i + _CHUNK] = mesh.face_normals[tri]
-    return dist, normals
+    """Distance (n,) from each point to ``mesh`` and the face normal there (n, 3)."""
+    d, face = SurfaceIndex(mesh, n_index, seed).query(points)
+    return d, np.asarray(mesh.face_normals[face])
+
+
+def _se(x: np.ndarray) -> float:
+    return float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
 
 
 def mesh_metrics(pred: trimesh.Trimesh, gt: trimesh.Trimesh, *, n_samples: int = DEFAULT_SAMPLES,
-                 threshold: float | None = None, seed: int = 0, progress: bool = False) -> MeshMetrics:
+                 threshold: float | None = None, seed: int = 0, index_samples: int = INDEX_SAMPLES) -> MeshMetrics:
     """Compare ``pred`` with ``gt`` (see the module docstring). ``threshold`` in mesh units
-    (default 1 % of the GT bounding-box diagonal); ``seed`` fixes the surface samples."""
+    (default 1 % of the GT bounding diameter); ``seed`` fixes the surface samples;
+    ``index_samples`` per mesh for the closest-point candidates (``SurfaceIndex``)."""
     _check(pred, "predicted")
     _check(gt, "ground-truth")
     if n_samples < 1:
@@ -92,13 +180,19 @@ def mesh_metrics(pred: trimesh.Trimesh, gt: trimesh.Trimesh, *, n_samples: int =
         raise LtraceError(f"mesh metrics: the F-score threshold must be > 0, got {tau}")
     p_pts, p_nrm = _sample(pred, n_samples, seed)
     g_pts, g_nrm = _sample(gt, n_samples, seed + 1)
-    d_pg, n_pg = _to_surface(p_pts, gt, "accuracy (pred -> gt)", progress)
-    d_gp, n_gp = _to_surface(g_pts, pred, "completeness (gt -> pred)", progress)
+    d_pg, n_pg = _to_surface(p_pts, gt, index_samples, seed + 2)
+    d_gp, n_gp = _to_surface(g_pts, pred, index_samples, seed + 3)
     acc, comp = float(d_pg.mean()), float(d_gp.mean())
-    nc = 0.5 * (np.abs((p_nrm * n_pg).sum(1)).mean() + np.abs((g_nrm * n_gp).sum(1)).mean())
+    cos_p, cos_g = np.abs((p_nrm * n_pg).sum(1)), np.abs((g_nrm * n_gp).sum(1))
+    nc = 0.5 * (cos_p.mean() + cos_g.mean())
     prec, rec = float((d_pg < tau).mean()), float((d_gp < tau).mean())
     f = 0.0 if prec + rec == 0 else 2 * prec * rec / (prec + rec)
+    n = n_samples
+    se_p, se_r = np.sqrt(prec * (1 - prec) / n), np.sqrt(rec * (1 - rec) / n)
+    f_se = 0.0 if prec + rec == 0 else 2 * np.hypot(rec ** 2 * se_p, prec ** 2 * se_r) / (prec + rec) ** 2
     cd = 0.5 * (acc + comp)
-    return MeshMetrics(chamfer_l1=cd, chamfer_l1_pct=100.0 * cd / diag, accuracy=acc, completeness=comp,
-                       normal_consistency=float(nc), fscore=f, precision=prec, recall=rec, threshold=tau,
+    return MeshMetrics(chamfer_l1=cd, chamfer_l1_pct=100.0 * cd / diag,
+                       chamfer_l1_se=0.5 * float(np.hypot(_se(d_pg), _se(d_gp))), accuracy=acc, completeness=comp,
+                       normal_consistency=float(nc), normal_consistency_se=0.5 * float(np.hypot(_se(cos_p), _se(cos_g))),
+                       fscore=f, fscore_se=float(f_se), precision=prec, recall=rec, threshold=tau,
                        gt_diagonal=diag, n_samples=n_samples)
