@@ -18,13 +18,16 @@ light_corr (``ltcli.factorize.evaluate.light_correlation`` over the supported te
 
 from __future__ import annotations
 
+import json
 import time
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 import matplotlib
 import numpy as np
 import torch
+import trimesh
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ltcli.dataset import Dataset
@@ -34,18 +37,24 @@ from ltcli.factorize.checkpoint import CHECKPOINT_NAME, save_factors
 from ltcli.factorize.evaluate import light_correlation, light_support
 from ltcli.factorize.inputs import ViewMaps, concat, light_grid_of, load_view, visibility_views
 from ltcli.factorize.models import BRDF_KINDS
+from ltcli.factorize.online import ONLINE_METHODS, OnlineVisibility
 from ltcli.factorize.samples import SurfaceSamples
 from ltcli.factorize.select import select_model
 from ltcli.factorize.train import LOSS_WEIGHTS, PRESETS, FactorizeConfig, Factorizer, fit, predict
 from ltcli.io import exr, probes
 from ltcli.io.images import write_png
+from ltcli.lights import LightGrid
 from ltcli.metrics.image import psnr, raw_and_aligned
 from ltcli.reflectance.prior import SHIPPED_DIR, BRDFPrior
+from ltcli.sdf.base import SDF
+from ltcli.sdf.grid import GridSDF
+from ltcli.sdf.mesh_sdf import GT_GRID_BOUND, mesh_to_grid
+from ltcli.tracing.params import LTraceParams
 from ltcli.workspace import Artifact, Workspace
 
 DEFAULTS: dict[str, Any] = {"brdf": "ggx", "preset": "fast", "iters": None, "rays": None, "weights": "paper",
                             "albedo_smooth": None, "brdf_smooth": None, "jitter": None, "prior": None,
-                            "seed": 0, "device": None, "from": None, "dataset": None}
+                            "visibility_online": None, "seed": 0, "device": None, "from": None, "dataset": None}
 VAL_FRACTION = 0.05
 
 
@@ -58,6 +67,8 @@ def _params(params: dict) -> dict:
         raise LtraceError(f"--brdf must be one of {', '.join((*BRDF_KINDS, 'auto'))}; got {p['brdf']!r}")
     if p["preset"] not in PRESETS:
         raise LtraceError(f"--preset must be one of {', '.join(PRESETS)}; got {p['preset']!r}")
+    if p["visibility_online"] not in (None, *ONLINE_METHODS):
+        raise LtraceError(f"--visibility-online must be one of {', '.join(ONLINE_METHODS)}; got {p['visibility_online']!r}")
     if p["weights"] not in LOSS_WEIGHTS:
         raise LtraceError(f"--weights must be one of {', '.join(LOSS_WEIGHTS)}; got {p['weights']!r}")
     for k in ("iters", "rays"):
@@ -168,6 +179,33 @@ def _write_outputs(out: Path, model: Factorizer, samples: SurfaceSamples, maps: 
     return pred
 
 
+def _online_sdf(ws: Workspace, ds: Dataset, vis_art: Artifact, inputs: dict[str, Artifact], device: str) -> SDF:
+    """The SDF the visibility artifact traced (its ``sdf`` param): the ground-truth mesh baked
+    into the same exact-SDF grid, the fitted surface, or the mesh artifact's grid (added to
+    ``inputs``)."""
+    vp = vis_art.params
+    if vp["sdf"] == "gt-mesh":
+        if ds.gt_mesh_path is None:
+            raise LtraceError(f"{vis_art.ref} traced the ground-truth mesh, but {ds.artifact.ref} has none")
+        return mesh_to_grid(trimesh.load(ds.gt_mesh_path, force="mesh"), res=int(vp["grid_res"]), bound=GT_GRID_BOUND)
+    if vp["sdf"] == "surface":
+        from ltcli.sdf.neural import load_surface_sdf
+
+        inputs["surface"] = ws.resolve_input("surface")
+        return load_surface_sdf(inputs["surface"].path, device=device)
+    inputs["mesh"] = ws.resolve_input("mesh")
+    meta = json.loads(inputs["mesh"].file("sdf_grid.json").read_text())
+    return GridSDF(np.load(inputs["mesh"].file("sdf_grid.npy")), bound=float(meta["bound"]),
+                   lipschitz=float(meta.get("lipschitz", 1.0)))
+
+
+def online_visibility(ws: Workspace, ds: Dataset, vis_art: Artifact, method: str, grid: LightGrid,
+                      inputs: dict[str, Artifact], device: str = "cpu") -> OnlineVisibility:
+    """Per-batch visibility with the visibility artifact's SDF and L-Tracing knobs."""
+    lt = LTraceParams(**{f.name: vis_art.params[f.name] for f in fields(LTraceParams) if f.name in vis_art.params})
+    return OnlineVisibility(method, _online_sdf(ws, ds, vis_art, inputs, device), grid, lt, device)
+
+
 def run(ws: Workspace, params: dict) -> Artifact:
     """Factorize the newest current visibility artifact (or ``params['from']``); ``params['force']``
     reruns even when a current artifact with the same parameters exists."""
@@ -178,7 +216,12 @@ def run(ws: Workspace, params: dict) -> Artifact:
     ds_art = ws.resolve_input("dataset", p["dataset"])
     ds = Dataset(ds_art)
     stored = {k: v for k, v in p.items() if k not in ("from", "dataset")}
-    with ws.open_run("factors", stored, inputs={"dataset": ds_art, "visibility": vis_art}, force=force) as run:
+    inputs = {"dataset": ds_art, "visibility": vis_art}
+    online = None
+    if p["visibility_online"] is not None:
+        grid0 = light_grid_of(vis_art.path, visibility_views(vis_art.path)[0])
+        online = online_visibility(ws, ds, vis_art, p["visibility_online"], grid0, inputs, p["device"])
+    with ws.open_run("factors", stored, inputs=inputs, force=force) as run:
         if run.cached is not None:
             return run.cached
         t0 = time.perf_counter()
@@ -198,10 +241,10 @@ def run(ws: Workspace, params: dict) -> Artifact:
 
             with run.timer("fit"):
                 if p["brdf"] == "auto":
-                    res, report = select_model(fit_set, holdout, grid, cfg, prior, on_fit=on_fit)
+                    res, report = select_model(fit_set, holdout, grid, cfg, prior, on_fit=on_fit, online=online)
                     run.metrics["auto"] = report
                 else:
-                    res = fit(fit_set, grid, cfg, prior, progress=on_fit(cfg.brdf))
+                    res = fit(fit_set, grid, cfg, prior, progress=on_fit(cfg.brdf), online=online)
         model = res.model
         save_factors(run.dir / CHECKPOINT_NAME, model, cfg)
         _curve(run.dir / "training_curve.png", res.history)
@@ -211,7 +254,11 @@ def run(ws: Workspace, params: dict) -> Artifact:
         run.metrics.update(_metrics(model, everything, pred, holdout, maps, ds, grid, cfg.device))
         run.metrics.update({"brdf_model": model.kind, "s_per_iter": res.s_per_iter,
                             "samples_train": len(fit_set), "samples_val": len(holdout),
-                            "light_grid": f"{grid.h}x{grid.w}", "wall_s": time.perf_counter() - t0})
+                            "light_grid": f"{grid.h}x{grid.w}", "wall_s": time.perf_counter() - t0,
+                            "visibility_online": p["visibility_online"]})
+        if online is not None:
+            run.metrics.update({"online_vis_s": online.seconds,
+                                "online_vis_s_per_iter": online.seconds / max(online.calls, 1)})
     return run.artifact
 
 
@@ -227,6 +274,7 @@ def _metrics(model: Factorizer, everything: SurfaceSamples, pred: dict[str, torc
         if gt is None:
             continue
         gt = gt if gt.shape[:2] == maps[vi].mask.shape else block_mean(gt, maps[vi].factor)
+        gt = np.repeat(gt, 3, -1) if gt.shape[-1] == 1 else gt[..., :3]       # a grey ground truth
         preds.append(_image(pred["albedo"], everything, vi, maps[vi], np.zeros(3)))
         gts.append(gt)
         masks.append(maps[vi].alpha)

@@ -14,6 +14,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import replace
 
+import torch
+
 from ltcli.factorize.samples import SurfaceSamples
 from ltcli.factorize.train import FactorizeConfig, FitResult, fit, validation_error
 from ltcli.lights import LightGrid
@@ -28,6 +30,7 @@ ORDER = ("lambert", "ggx", "latent")
 def select_model(train: SurfaceSamples, val: SurfaceSamples, grid: LightGrid, config: FactorizeConfig,
                  prior: BRDFPrior | None = None,
                  on_fit: Callable[[str], Callable[[int, dict[str, float]], None] | None] | None = None,
+                 online: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
                  ) -> tuple[FitResult, dict]:
     """(the chosen fit, {"chosen", "margin", "val_error": {kind: err}, "steps": [reasons]})."""
     kinds = [k for k in ORDER if k != "latent" or prior is not None]
@@ -35,7 +38,8 @@ def select_model(train: SurfaceSamples, val: SurfaceSamples, grid: LightGrid, co
     best_err = float("inf")
     report: dict = {"margin": MARGIN, "abs_margin": ABS_MARGIN, "val_error": {}, "steps": []}
     for kind in kinds:
-        res = fit(train, grid, replace(config, brdf=kind), prior, progress=on_fit(kind) if on_fit else None)
+        res = fit(train, grid, replace(config, brdf=kind), prior, progress=on_fit(kind) if on_fit else None,
+                  online=online)
         err = validation_error(res.model, val, config.device)
         report["val_error"][kind] = err
         if best is None:

@@ -139,9 +139,12 @@ def initial_light(samples: SurfaceSamples, grid: LightGrid, albedo: float = 0.4)
 
 def fit(samples: SurfaceSamples, grid: LightGrid, config: FactorizeConfig, prior: BRDFPrior | None = None,
         progress: Callable[[int, dict[str, float]], None] | None = None,
-        fixed_light: torch.Tensor | None = None) -> FitResult:
+        fixed_light: torch.Tensor | None = None,
+        online: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None) -> FitResult:
     """Optimize a Factorizer on ``samples`` (train split). ``progress(step, losses)`` per step.
-    ``fixed_light`` (L, 3): a known light, not optimized (NeRFactor's "gtlight" variant)."""
+    ``fixed_light`` (L, 3): a known light, not optimized (NeRFactor's "gtlight" variant).
+    ``online(points (B, 3), normals (B, 3)) -> V (B, L)``: visibility recomputed for every batch
+    (``ltcli.factorize.online``) instead of the samples' stored maps (timed inside the step)."""
     if len(samples) == 0:
         raise ValueError("no surface samples to factorize")
     if samples.vis.shape[1] != grid.n:
@@ -166,6 +169,8 @@ def fit(samples: SurfaceSamples, grid: LightGrid, config: FactorizeConfig, prior
     for step in range(config.iters):
         idx = torch.randint(0, len(samples), (min(config.rays, len(samples)),), generator=gen)
         x, n, wo, vis, rgb = _batch(samples, idx, config.device)
+        if online is not None:
+            vis = online(x, n)
         pred, albedo, par = model(x, n, wo, vis)
         x_j = x + w.jitter_std * torch.randn(x.shape, generator=gen).to(x.device)
         l_rgb = rgb_loss(pred, rgb)

@@ -19,11 +19,11 @@ def cache_root() -> Path:
 
 def builtin_options(name: str, *, views: int = 100, eval_views: int = 8, res: int = 128, spp: int = DEFAULT_SPP,
                     seed: int = 0, test_probes: str | os.PathLike | None = None, direct_only: bool = False,
-                    olat: int = 4) -> SynthOptions:
+                    olat: int = 4, oracle: bool = False) -> SynthOptions:
     """The SynthOptions of a built-in scene (the training probe is the procedural sky)."""
     return SynthOptions(scene=name, views=views, eval_views=eval_views, res=res, spp=spp, seed=seed,
                         test_probes=None if test_probes is None else str(Path(test_probes).resolve()),
-                        direct_only=direct_only, olat=olat)
+                        direct_only=direct_only, olat=olat, oracle=oracle)
 
 
 def _code_digest() -> str:
@@ -43,11 +43,11 @@ def cache_key(options: SynthOptions) -> str:
 
 def ensure_builtin(name: str, *, views: int = 100, eval_views: int = 8, res: int = 128, spp: int = DEFAULT_SPP,
                    seed: int = 0, test_probes: str | os.PathLike | None = None, direct_only: bool = False,
-                   olat: int = 4, progress: bool = True) -> Path:
+                   olat: int = 4, oracle: bool = False, progress: bool = True) -> Path:
     """Folder of the synthesized built-in scene ``name``, rendered now unless a complete one with
     the same options is cached (complete = its ``synth.json`` exists; folders appear atomically)."""
     options = builtin_options(name, views=views, eval_views=eval_views, res=res, spp=spp, seed=seed,
-                              test_probes=test_probes, direct_only=direct_only, olat=olat)
+                              test_probes=test_probes, direct_only=direct_only, olat=olat, oracle=oracle)
     folder = cache_root() / f"{name}-{cache_key(options)}"
     if (folder / "synth.json").is_file():
         return folder

@@ -23,6 +23,11 @@ store values linearly::
     gt/light_16x32.exr / .png       the training probe area-resampled to the 16x32 light grid
     gt/material.json                parts, BSDFs, roughness, albedo ranges, normalization
 
+``oracle`` (``ltrace synth --oracle``) makes a scene that ltrace's factorization model represents
+exactly: every part Lambertian (Mitsuba ``diffuse``, albedo = the part's per-vertex albedo) and
+the training light piecewise constant on the 16x32 grid (``sky.oracle_light`` nearest-upsampled
+by ``sky.grid_probe``), so gt/light_16x32.exr *is* the light. Combine with ``direct_only``.
+
 Everything is written into a temporary folder beside OUT and renamed at the end.
 """
 
@@ -32,7 +37,7 @@ import json
 import os
 import shutil
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +74,7 @@ class SynthOptions:
     test_probes: str | None = None    # folder of .exr/.hdr probes for relit val/test views
     olat: int = 4                     # OLAT texels rendered for val/test views
     direct_only: bool = False
+    oracle: bool = False              # Lambertian parts under a light that is piecewise constant on 16x32
     seed: int = 0
 
 
@@ -149,8 +155,14 @@ def synthesize(out: Path, options: SynthOptions, *, force: bool = False, progres
     else:
         parts, to_world, watertight = scenes.user_mesh(Path(o.mesh), o.mesh_up)  # type: ignore[arg-type]
         scene_name = Path(o.mesh).stem  # type: ignore[arg-type]
-    probe = probes.read_probe(o.probe) if o.probe else sky.procedural_sky()
+    probe = probes.read_probe(o.probe) if o.probe else None
     probe_name = Path(o.probe).stem if o.probe else "sky"
+    if o.oracle:
+        parts = [replace(p, bsdf="diffuse") for p in parts]
+        probe = sky.grid_probe(sky.oracle_light(probe=probe))
+        probe_name += "-grid16x32"
+    elif probe is None:
+        probe = sky.procedural_sky()
     test_probes = _load_test_probes(o.test_probes)
     olats = [(r, c, *sky.olat_probe(r, c)) for r, c in OLAT_TEXELS[: o.olat]]
     train = train_views(o.views, o.res, o.seed)
