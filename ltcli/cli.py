@@ -286,6 +286,8 @@ def visibility_cmd(
     lipschitz: float = typer.Option(1.0, "--lipschitz", help="Divide steps by L for fields that are not true distances."),
     radius: float = typer.Option(0.05, "--radius", help="converge rule: marches ending within this distance of the point reached it."),
     delta: float = typer.Option(0.3, "--delta", help="converge rule: tolerance of the tangent-plane test for timeouts."),
+    tail: int = typer.Option(32, "--tail", min=0, help="converge rule: a timeout the plane test cannot certify finishes its "
+                             "remaining segment in at most this many steps of >= 1/tail of it (0: occluded)."),
     from_: Optional[str] = typer.Option(None, "--from", help="Dataset version, e.g. dataset/v002 (default: newest current)."),
     force: bool = ForceOpt,
 ) -> None:
@@ -298,7 +300,7 @@ def visibility_cmd(
     params = {"method": method, "sdf": sdf, "views": views, "shard": shard, "lights": lights, "downscale": downscale,
               "grid_res": grid_res, "device": device, "iters": iters, "rule": rule, "eps": eps, "offset": offset,
               "start": start, "relax": relax, "adaptive": adaptive, "lipschitz": lipschitz, "radius": radius,
-              "delta": delta, "from": from_, "force": force}
+              "delta": delta, "tail": tail, "from": from_, "force": force}
     with Progress(transient=True) as prog:
         task = prog.add_task("visibility", total=None)
 

@@ -40,7 +40,7 @@ from ltcli.workspace import Artifact, Workspace
 
 METHODS = ("ltrace", "volume", "mesh")
 SDFS = ("gt-mesh", "surface", "grid")
-LT_KEYS = ("iters", "rule", "eps", "offset", "start", "relax", "adaptive", "lipschitz", "radius", "delta")
+LT_KEYS = ("iters", "rule", "eps", "offset", "start", "relax", "adaptive", "lipschitz", "radius", "delta", "tail")
 DEFAULTS = {"method": "ltrace", "sdf": "gt-mesh", "views": "all", "shard": "0/1", "lights": "16x32",
             "downscale": 1, "grid_res": 128, "device": "auto",
             **{k: getattr(LTraceParams(), k) for k in LT_KEYS}}

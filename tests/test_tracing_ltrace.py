@@ -34,6 +34,7 @@ def torus_box():
 @pytest.mark.parametrize("params", [
     LTraceParams(), LTraceParams(rule="paper"), LTraceParams(relax=1.6, iters=40),
     LTraceParams(adaptive=1e-3, adaptive_cap=300), LTraceParams(lipschitz=1.5), LTraceParams(start=0.5),
+    LTraceParams(iters=5), LTraceParams(tail=0),
 ])
 def test_numba_kernel_matches_torch_reference_on_decisions(torus_box, params):
     _, grid, pts, nrm = torus_box
@@ -108,6 +109,31 @@ def test_converge_rule_certifies_grazing_timeouts_the_paper_rule_shadows():
     for rule in ("paper", "converge"):
         r = trace_visibility(scene, x, n, _plane_ray(4.0)[2], LTraceParams(rule=rule), backend="torch")
         assert r.vis[0, 0] == 0
+
+
+def test_tail_check_finishes_a_march_parallel_to_a_wall_and_still_finds_occluders():
+    """x on the floor 4e-3 from a tall wall, light straight up: the march runs parallel to the
+    wall with steps f = 4e-3 (260 steps to arrive), so N = 20 times out and the tangent-plane
+    test fails (f << r n.w). The tail check (at most 32 steps of >= r/32) finishes the segment:
+    visible, as the open sky above truly is. A 0.04-thick slab across the ray below the stall
+    (thicker than r/32 = 0.03) is found by the tail: occluded."""
+    wall = Box(center=(0.3, 0, 0.6), half=(0.1, 0.5, 0.6))
+    x = np.array([[0.196, 0, 0]], np.float32)
+    n = np.array([[0, 0, 1]], np.float32)
+    w = np.array([[0, 0, 1]], np.float32)
+    scene = Union(Plane(), wall)
+    no_tail = trace_visibility(scene, x, n, w, LTraceParams(tail=0), backend="torch")
+    assert no_tail.vis[0, 0] == 0 and no_tail.status[0, 0] == TIMEOUT_OCCLUDED
+    tail = trace_visibility(scene, x, n, w, LTraceParams(), backend="torch")
+    assert tail.vis[0, 0] == 1 and tail.status[0, 0] == TIMEOUT_VISIBLE
+    assert 20 < tail.steps[0, 0] <= 20 + 33
+    slab = Box(center=(0.0, 0, 0.5), half=(0.199, 0.5, 0.02))
+    occ = trace_visibility(Union(Plane(), wall, slab), x, n, w, LTraceParams(), backend="torch")
+    assert occ.vis[0, 0] == 0 and occ.status[0, 0] == HIT_OTHER
+    # the Numba kernel takes the same decisions on the baked scenes
+    for sdf, want in ((scene, 1), (Union(Plane(), wall, slab), 0)):
+        g = sdf.to_grid(128, 1.0)
+        assert trace_visibility(g, x, n, w, LTraceParams(), backend="numba").vis[0, 0] == want
 
 
 def test_points_on_inside_outside_a_sphere():

@@ -97,7 +97,7 @@ def _setup(pts, nrm, dirs, fx, p, q, start, r2, adaptive, iters, cap, radius):
 
 @njit(parallel=True, cache=True)
 def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, adaptive, iters, cap, converge, eps,
-                  offset, lip, relax, radius, omd, status, steps):
+                  offset, lip, relax, radius, omd, tail, status, steps):
     n_p, n_l = status.shape
     pts_per_block = max(1, BLOCK // n_l)
     nblk = (n_p + pts_per_block - 1) // pts_per_block
@@ -122,6 +122,7 @@ def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, adaptive,
         sl = np.zeros(LANES, np.float32)
         bud = np.zeros(LANES, np.int32)
         ns = np.zeros(LANES, np.int32)
+        hm = np.zeros(LANES, np.float32)  # tail check: minimum step (0: not in the tail)
         busy = True
         while busy:
             busy = False
@@ -146,6 +147,7 @@ def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, adaptive,
                         sp[j] = _F0
                         fl[j] = _F0
                         ns[j] = 0
+                        hm[j] = _F0
                 if not act[j]:
                     continue
                 busy = True
@@ -165,7 +167,9 @@ def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, adaptive,
                         st = 2 if (r <= radius or f >= (omd * r) * cs[j] - sl[j]) else 3
                     elif r - f <= offset:
                         st = 1
-                    step = w * f
+                    step = max(w * f, hm[j])
+                    if st == 0 and hm[j] > _F0 and r - step <= offset:
+                        st = 4
                     fl[j] = f
                     rl[j] = r
                 rr[j] = r - step
@@ -174,6 +178,9 @@ def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, adaptive,
                 if st == 0 and ns[j] >= bud[j]:
                     if converge and (rl[j] <= radius or fl[j] >= (omd * rl[j]) * cs[j] - sl[j]):
                         st = 4
+                    elif converge and tail > 0 and hm[j] == _F0:  # final check of the remaining segment
+                        hm[j] = rr[j] / np.float32(tail)
+                        bud[j] += tail + 1
                     else:
                         st = 5
                 if st != 0:
@@ -201,7 +208,7 @@ def march_numba(grid: GridSDF, points: np.ndarray, normals: np.ndarray, dirs: np
                   c32(normals), c32(dirs), c32(fx), float(params.start or 0.0), float(params.sphere_radius) ** 2,
                   float(params.adaptive or 0.0), int(params.iters), int(params.adaptive_cap),
                   params.rule == "converge", f32(params.eps), f32(params.offset), f32(params.lipschitz),
-                  f32(params.relax), f32(params.radius), f32(1.0 - params.delta), status, steps)
+                  f32(params.relax), f32(params.radius), f32(1.0 - params.delta), int(params.tail), status, steps)
     return status, steps
 
 

@@ -44,6 +44,8 @@ def march_torch(sdf: SDF, points: torch.Tensor, dirs: torch.Tensor, pairs: RayPa
     f_last = torch.zeros_like(r)
     r_last = r.clone()
     ns = torch.zeros(m, dtype=torch.int32, device=dev)
+    hm = torch.zeros_like(r)  # tail check: minimum step (0: not in the tail)
+    tail = int(params.tail)
     converge = params.rule == "converge"
     eps, offset = float(np.float32(params.eps)), float(np.float32(params.offset))
     radius, omd = float(np.float32(params.radius)), float(np.float32(1.0 - params.delta))
@@ -64,17 +66,21 @@ def march_torch(sdf: SDF, points: torch.Tensor, dirs: torch.Tensor, pairs: RayPa
             st[hit & ~own] = HIT_OTHER
             st[arrive] = ARRIVED
             # validated points step w * f; failed ones step back (Keinert et al. 2014)
-            step = torch.where(valid, wr * f, step_prev * (1.0 - wr))
+            step = torch.where(valid, torch.maximum(wr * f, hm), step_prev * (1.0 - wr))
+            st[valid & (st == 0) & (hm > 0) & ((r - step) <= offset)] = TIMEOUT_VISIBLE
             f_last = torch.where(valid, f, f_last)
             r_last = torch.where(valid, r, r_last)
             r = r - step
             wr = torch.where(fail, torch.ones_like(wr), wr)
             f_prev, step_prev = f, step
-            out = ~(hit | arrive) & (ns >= budget)
+            out = (st == 0) & (ns >= budget)
             if converge:
                 ok = (r_last <= radius) | (f_last >= (omd * r_last) * cos - slack)
                 st[out & ok] = TIMEOUT_VISIBLE
-                st[out & ~ok] = TIMEOUT_OCCLUDED
+                enter = out & ~ok & (hm == 0) if tail > 0 else torch.zeros_like(out)
+                hm = torch.where(enter, r / np.float32(tail), hm)
+                budget = torch.where(enter, budget + (tail + 1), budget)
+                st[out & ~ok & ~enter] = TIMEOUT_OCCLUDED
             else:
                 st[out] = TIMEOUT_OCCLUDED
             fin = st != 0
@@ -83,6 +89,6 @@ def march_torch(sdf: SDF, points: torch.Tensor, dirs: torch.Tensor, pairs: RayPa
                 steps[idx[fin]] = ns[fin]
                 keep = ~fin
                 idx, x0, wd, r, cos, budget, wr = idx[keep], x0[keep], wd[keep], r[keep], cos[keep], budget[keep], wr[keep]
-                slack = slack[keep]
+                slack, hm = slack[keep], hm[keep]
                 f_prev, step_prev, f_last, r_last, ns = f_prev[keep], step_prev[keep], f_last[keep], r_last[keep], ns[keep]
     return status.cpu().numpy(), steps.cpu().numpy().astype(np.uint16)

@@ -26,7 +26,15 @@ Termination (the decision), ``rule``:
     than the tangent plane at x (shifted by f(x) when x lies slightly inside the zero set), so
     nothing nearer than x's own surface lies around the ray, and the march is
     on the linear convergence toward x (rate 1 - sin(phi), sin(phi) = n.w) that the
-    supplementary proves; a march converging onto an occluder has f << r (n.w) instead.
+    supplementary proves; a march converging onto an occluder has f << r (n.w) instead;
+  * a march that fails that test gets a final check of its remaining segment (``tail`` > 0):
+    at most ``tail`` more steps of max(f, h), h = r / ``tail`` (r at the timeout): sphere
+    tracing with a minimum step, which finishes the segment even where the ray runs parallel
+    to a surface a fraction of a voxel away (the march that stalls there needs r / f steps).
+    A sample with f < ``eps`` is a hit, classified as above; reaching x is visible
+    (TIMEOUT_VISIBLE). Between consecutive samples j, j+1 an occluder can only hide if its chord
+    along the ray is at most h - f_j - f_{j+1}, so only occluders thinner than h along the ray
+    are missed. ``tail`` = 0 ends such a march as occluded.
 
 ``adaptive`` q: each ray gets its own budget, max(``iters``, min(N + 1, ``adaptive_cap``)) with
 the supplementary's bound N = ceil(log(q / eps0) / log(1 - sin(phi))), eps0 = T and
@@ -51,8 +59,8 @@ BACKFACING = 0  # n.w <= 0: not traced, visibility 0
 ARRIVED = 1  # reached x within the offset: visible
 HIT_SELF = 2  # converged within ``radius`` of x (converge rule): visible
 HIT_OTHER = 3  # converged onto another surface: occluded
-TIMEOUT_VISIBLE = 4  # budget spent, certified consistent with x's plane (converge rule): visible
-TIMEOUT_OCCLUDED = 5  # budget spent, not certified: occluded
+TIMEOUT_VISIBLE = 4  # budget spent, certified by x's plane or the tail check (converge rule): visible
+TIMEOUT_OCCLUDED = 5  # budget spent, not certified (paper rule, or tail = 0): occluded
 STATUS_NAMES = ("backfacing", "arrived", "hit_self", "hit_other", "timeout_visible", "timeout_occluded")
 
 RULES = ("converge", "paper")
@@ -74,6 +82,7 @@ class LTraceParams:
     lipschitz: float = 1.0
     radius: float = 0.05
     delta: float = 0.3
+    tail: int = 32
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -93,6 +102,8 @@ class LTraceParams:
                 raise LtraceError(f"--{name} must be positive, got {getattr(self, name)}")
         if not 0.0 <= self.delta < 1.0:
             raise LtraceError(f"--delta must be in [0, 1), got {self.delta}")
+        if not 0 <= self.tail <= 4096:
+            raise LtraceError(f"--tail must be in [0, 4096], got {self.tail}")
         if not 1 <= self.adaptive_cap <= 65535:
             raise LtraceError(f"adaptive cap must be in [1, 65535], got {self.adaptive_cap}")
 
