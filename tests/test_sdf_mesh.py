@@ -10,7 +10,7 @@ import trimesh
 from ltcli.errors import LtraceError
 from ltcli.sdf.analytic import Box, Union
 from ltcli.sdf.grid import GridSDF
-from ltcli.sdf.mesh_sdf import mesh_to_grid
+from ltcli.sdf.mesh_sdf import chord_midpoints, fit_mesh_grid, fitted_bound, lost_fraction, mesh_to_grid
 
 
 def _check(mesh, truth, res=48):
@@ -51,3 +51,20 @@ def test_open_or_oversized_meshes_are_refused():
         mesh_to_grid(open_mesh, res=16)
     with pytest.raises(LtraceError):
         mesh_to_grid(trimesh.creation.box(extents=(3, 3, 3)), res=16)
+
+
+def test_fitted_grid_resolution_follows_the_thinnest_part():
+    """A 0.012-thick plate: its chord midpoints lie inside it, those of the two large faces (~95 %)
+    on its mid-plane (exact); a grid whose
+    voxel is twice the thickness loses most of them, and ``fit_mesh_grid`` raises the resolution
+    until at most 1 % are lost. The fitted cube holds the mesh with its margin."""
+    plate = trimesh.creation.box(extents=(0.5, 0.5, 0.012))
+    mids = chord_midpoints(plate, n=3000)
+    assert len(mids) > 2900 and np.abs(mids[:, 2]).max() < 0.006 and np.mean(np.abs(mids[:, 2]) < 1e-4) > 0.9
+    b = fitted_bound(plate, 32)
+    assert 0.25 < b < 0.3 and b == pytest.approx(0.25 * (1 + 6 / 31))
+    coarse = mesh_to_grid(plate, res=32, bound=b)
+    assert coarse.voxel > 0.012 and lost_fraction(coarse, mids) > 0.5
+    grid, info = fit_mesh_grid(plate, resolutions=(32, 64, 96, 128))
+    assert info["res"] == grid.res > 32 and info["lost"] <= 0.01 and info["tried"]["32"] > 0.5
+    assert lost_fraction(grid, mids) <= 0.01

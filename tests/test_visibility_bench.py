@@ -32,7 +32,7 @@ def test_bench_scene_rows_and_outputs(tmp_path):
     a = trimesh.creation.box(extents=(0.8, 0.8, 0.1))
     b = trimesh.creation.icosphere(3, radius=0.2).apply_translation((0, 0, 0.35))
     mesh = trimesh.util.concatenate([a, b])
-    cfg = bench.BenchConfig(views=2, res=24, max_points=150, volume_points=5, torch_points=5, grid_res=48,
+    cfg = bench.BenchConfig(views=2, res=24, max_points=150, volume_points=5, torch_points=5, grid_resolutions=(48,),
                             view512=False)
     rows, ab = bench.bench_scene("tiny", mesh, cfg, lambda s: None)
     methods = {r["method"] for r in rows}

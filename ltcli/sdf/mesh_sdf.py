@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 import scipy.ndimage
+import torch
 import trimesh
 from numba import njit
 
@@ -137,3 +138,49 @@ def mesh_to_grid(mesh: trimesh.Trimesh, res: int = 128, bound: float = 1.0, band
     inside[zi, yi, xi] = inside_near
     sdf = np.where(inside, -dist, dist).astype(np.float32)
     return GridSDF(sdf, bound=bound)
+
+
+#: resolutions ``fit_mesh_grid`` tries, in order (8, 28 and 64 MB of float32)
+FIT_RESOLUTIONS = (128, 192, 256)
+
+
+def fitted_bound(mesh: trimesh.Trimesh, res: int, margin_voxels: float = 3.0) -> float:
+    """Half-extent of the smallest centred cube holding the mesh with ``margin_voxels`` of a
+    ``res``^3 grid around it: max |coordinate| * (1 + 2 margin / (res - 1))."""
+    m = float(np.abs(mesh.vertices).max())
+    return m * (1.0 + 2.0 * margin_voxels / (res - 1))
+
+
+def chord_midpoints(mesh: trimesh.Trimesh, n: int = 20000, seed: int = 0) -> np.ndarray:
+    """Points (M,3) halfway through the solid: for ``n`` area-uniform surface samples, the middle of
+    the chord from the sample along its inward normal to where that ray leaves the solid (Embree
+    through trimesh). Every one lies inside the mesh, at depth half the local thickness."""
+    pts, face = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    nrm = mesh.face_normals[face]
+    org = pts - 1e-5 * nrm
+    tri, ray, loc = mesh.ray.intersects_id(org, -nrm, multiple_hits=False, return_locations=True)
+    return (0.5 * (org[ray] + loc)).astype(np.float32)
+
+
+def lost_fraction(grid: GridSDF, midpoints: np.ndarray) -> float:
+    """Fraction of ``chord_midpoints`` the grid puts outside (f > 0): the part of the solid too thin
+    for the grid's resolution (trilinear values between samples miss it)."""
+    with torch.no_grad():
+        f = grid(torch.as_tensor(midpoints, dtype=torch.float32)).numpy()
+    return float((f > 0).mean())
+
+
+def fit_mesh_grid(mesh: trimesh.Trimesh, max_lost: float = 0.01,
+                  resolutions: tuple[int, ...] = FIT_RESOLUTIONS) -> tuple[GridSDF, dict]:
+    """The GT SDF on only the grid the scene requires: the cube fitted to the mesh
+    (``fitted_bound``), at the first resolution of ``resolutions`` whose ``lost_fraction`` is at most
+    ``max_lost`` (else the last). Returns the grid and {res, bound, voxel, lost, tried}."""
+    mids = chord_midpoints(mesh)
+    tried = {}
+    for res in resolutions:
+        grid = mesh_to_grid(mesh, res=res, bound=fitted_bound(mesh, res))
+        tried[res] = lost_fraction(grid, mids)
+        if tried[res] <= max_lost:
+            break
+    return grid, {"res": grid.res, "bound": grid.bound, "voxel": grid.voxel, "lost": tried[grid.res],
+                  "tried": {str(k): v for k, v in tried.items()}}

@@ -4,8 +4,10 @@ Per scene (built-in synthetic scenes and meshes from the shared data, normalized
 sphere): surface points are the Embree first hits of camera rays from ``ltcli.synth.views``
 cameras on the ground-truth (GT) mesh, with its face normals; lights are the 16 x 32 lat-long
 texels. The truth is Embree ``OCCLUDED`` on the GT mesh from x + 1e-3 n. L-Tracing runs on the
-GT SDF baked into a 128^3 grid (``mesh_to_grid``), the same points. Rows: L-Tracing (both rules)
-at 5/10/20/40/80 iterations, adaptive, relaxed, the torch reference; volume integration (on a
+GT SDF baked into the grid the scene requires (``fit_mesh_grid``: the cube fitted to the mesh, 128^3
+unless thin parts need 192^3 or 256^3), the same points. Rows: L-Tracing (both rules)
+at 5/10/20/40/80 iterations, adaptive, relaxed, the default rule on the unfitted 128^3 grid over
+[-1, 1]^3, the torch reference; volume integration (on a
 subset of the points; rays/s measured there); Embree on the GT mesh and on the marching-cubes
 mesh of the grid. Agreement and error rates are over front-facing (traced) pairs; volume
 visibility counts as visible above 0.5; mean_vis_abs_err is the mean over points of
@@ -31,7 +33,7 @@ from ltcli.io import meshes
 from ltcli.lights import LightGrid
 from ltcli.rays import camera_rays
 from ltcli.sdf.grid import GridSDF
-from ltcli.sdf.mesh_sdf import mesh_to_grid
+from ltcli.sdf.mesh_sdf import FIT_RESOLUTIONS, fit_mesh_grid, mesh_to_grid
 from ltcli.synth import scenes as synth_scenes
 from ltcli.synth.views import train_views
 from ltcli.tracing.ltrace import trace_visibility
@@ -42,7 +44,7 @@ from ltcli.tracing.volume import VolumeParams, volume_visibility
 DATA_MESHES = ("cow", "rocker-arm")
 ITERS = (5, 10, 20, 40, 80)
 KEYS = ("scene", "method", "rule", "setting", "iters", "seconds", "rays", "rays_per_s", "agreement",
-        "false_visible", "false_occluded", "mean_vis_abs_err", "mean_steps", "timeouts")
+        "false_visible", "false_occluded", "mean_vis_abs_err", "mean_steps", "timeouts", "grid_res")
 
 
 @dataclass
@@ -54,14 +56,14 @@ class BenchConfig:
     max_points: int = 8000
     volume_points: int = 150
     torch_points: int = 400
-    grid_res: int = 128
+    grid_resolutions: tuple[int, ...] = FIT_RESOLUTIONS
     view512: bool = True
 
     @staticmethod
     def make(quick: bool) -> "BenchConfig":
         if quick:
-            return BenchConfig(views=2, res=48, max_points=1500, volume_points=40, torch_points=150, grid_res=96,
-                               view512=False)
+            return BenchConfig(views=2, res=48, max_points=1500, volume_points=40, torch_points=150,
+                               grid_resolutions=(96,), view512=False)
         return BenchConfig()
 
 
@@ -138,15 +140,17 @@ def _record(scene: str, method: str, rule: str, setting: str, iters: int, second
 
 
 def bench_scene(name: str, mesh: trimesh.Trimesh, cfg: BenchConfig, say: Callable[[str], None]) -> tuple[list[dict], dict]:
-    """All rows of one scene, plus the ablation maps of view 0."""
+    """All rows of one scene, plus the ablation maps of view 0 and the scene's GT SDF grid."""
     caster = MeshCaster(mesh)
     samples = sample_points(caster, cfg)
     pts, nrm = samples.points, samples.normals
     dirs = LightGrid(16, 32).directions.astype(np.float32)
-    say(f"{name}: {len(pts)} points x {len(dirs)} lights; baking the {cfg.grid_res}^3 GT SDF")
+    say(f"{name}: {len(pts)} points x {len(dirs)} lights; baking the GT SDF")
     t0 = time.perf_counter()
-    grid = mesh_to_grid(mesh, res=cfg.grid_res, bound=1.0)
+    grid, fit = fit_mesh_grid(mesh, resolutions=cfg.grid_resolutions)
     bake_s = time.perf_counter() - t0
+    say(f"{name}: GT SDF {fit['res']}^3 over [-{fit['bound']:.3f}, {fit['bound']:.3f}]^3, "
+        f"{fit['lost']:.2%} of the chord midpoints lost")
     rows = []
     t0 = time.perf_counter()
     truth_r = mesh_visibility(caster, pts, nrm, dirs)
@@ -164,16 +168,18 @@ def bench_scene(name: str, mesh: trimesh.Trimesh, cfg: BenchConfig, say: Callabl
     trace_visibility(grid, pts[:8], nrm[:8], dirs, LTraceParams(), backend="numba")  # compile / load cache
     ablation = {"truth": truth[: len(samples.pix0)].mean(1)}
     settings = [(rule, it, LTraceParams(rule=rule, iters=it)) for rule in ("converge", "paper") for it in ITERS]
-    settings += [("converge", 0, LTraceParams(adaptive=1e-3)), ("converge", 20, LTraceParams(relax=1.6))]
-    for rule, it, p in settings:
+    settings += [("converge", 0, LTraceParams(adaptive=1e-3)), ("converge", 20, LTraceParams(relax=1.6)),
+                 ("converge", 20, LTraceParams(tail=0))]
+    unfitted = mesh_to_grid(mesh, res=cfg.grid_resolutions[0], bound=1.0)
+    for rule, it, p, g, setting in [(*st, grid, _setting(st[2])) for st in settings] + \
+            [("converge", 20, LTraceParams(), unfitted, f"N=20, unfitted {unfitted.res}^3 grid over [-1, 1]^3")]:
         t0 = time.perf_counter()
-        r = trace_visibility(grid, pts, nrm, dirs, p, backend="numba")
+        r = trace_visibility(g, pts, nrm, dirs, p, backend="numba")
         sec = time.perf_counter() - t0
-        setting = "adaptive q=1e-3" if p.adaptive else (f"relax {p.relax}" if p.relax > 1 else f"N={it}")
         tout = float(np.isin(r.status[traced], (TIMEOUT_VISIBLE, TIMEOUT_OCCLUDED)).mean())
         rows.append(_record(name, "ltrace", rule, setting, it, sec, r.rays, score(r.vis, truth, traced),
                             float(r.steps[traced].mean()), tout))
-        if p.adaptive is None and p.relax == 1.0 and it in (20, 40, 80):
+        if setting in ("N=20", "N=40", "N=80"):
             ablation[f"{rule}_{it}"] = r.vis[: len(samples.pix0)].mean(1)
         say(f"{name}: ltrace {rule} {setting}: agreement {rows[-1]['agreement']:.4f}")
     sub = slice(0, cfg.torch_points)
@@ -190,16 +196,24 @@ def bench_scene(name: str, mesh: trimesh.Trimesh, cfg: BenchConfig, say: Callabl
                         score(v, truth[sub], traced[sub])))
     say(f"{name}: volume: agreement {rows[-1]['agreement']:.4f}")
     for row in rows:
-        row["grid_bake_s"] = bake_s
-    return rows, {"maps": ablation, "pix": samples.pix0, "res": samples.res}
+        row.update(grid_bake_s=bake_s, grid_res=fit["res"], grid_bound=fit["bound"], grid_lost=fit["lost"])
+    return rows, {"maps": ablation, "pix": samples.pix0, "res": samples.res, "grid": grid}
 
 
-def bench_view512(mesh: trimesh.Trimesh, grid_res: int, say: Callable[[str], None]) -> dict:
-    """One 512 x 512 view x 512 lights end to end on the GT SDF grid: camera sphere tracing +
+def _setting(p: LTraceParams) -> str:
+    """The benchmark's label of an L-Tracing setting."""
+    if p.adaptive:
+        return "adaptive q=1e-3"
+    if p.relax > 1:
+        return f"relax {p.relax}"
+    return f"N={p.iters}" + (", no tail check" if p.tail == 0 and p.rule == "converge" else "")
+
+
+def bench_view512(grid: GridSDF, say: Callable[[str], None]) -> dict:
+    """One 512 x 512 view x 512 lights end to end on a scene's GT SDF grid: camera sphere tracing +
     L-Tracing@20 (target <= 60 s on this 2-core machine)."""
     from ltcli.tracing.camera import trace_surface
 
-    grid = mesh_to_grid(mesh, res=grid_res, bound=1.0)
     view = train_views(1, 512, 0)[0]
     o, d = camera_rays(Camera.from_dict(view.camera_dict()))
     dirs = LightGrid(16, 32).directions.astype(np.float32)
