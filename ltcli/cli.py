@@ -263,60 +263,6 @@ def extract_mesh_cmd(
     typer.echo(line)
 
 
-# ---------------------------------------------------------------------------- bench geometry
-@bench_app.command("geometry")
-def bench_geometry_cmd(
-    scenes: str = typer.Option("blocks,thin,glossy,dtu", "--scenes", help="Comma-separated: blocks, thin, glossy (built-in, "
-                               "100 views at 128x128), dtu (DTU scan24 under <data>/multiview, no GT mesh)."),
-    preset: str = typer.Option("fast", "--preset", help="fit-surface preset."),
-    iters: Optional[int] = typer.Option(None, "--iters", min=1, help="fit-surface steps (default: the preset's)."),
-    resolution: int = typer.Option(256, "--resolution", min=16, help="Marching-cubes samples per axis."),
-    largest_component: bool = typer.Option(False, "--largest-component", help="Keep only the largest piece of each mesh."),
-    dtu_downscale: int = typer.Option(8, "--dtu-downscale", min=1, help="Ingest downscale of DTU (8: 200x150)."),
-    budget_min: float = typer.Option(10.0, "--budget-min", help="Target minutes of fit + mesh per scene (reported)."),
-    overrides: Optional[list[str]] = typer.Option(None, "--set", help="Stage parameter STAGE.KEY=VALUE for fit-surface or "
-                                                  "extract-mesh (VALUE read as JSON), as in `ltrace run`, e.g. --set "
-                                                  "'fit-surface.overrides={\"mask_weight\": 0.5}'."),
-    out: Path = typer.Option(Path("runs/bench/geometry"), "--out", help="Folder of the per-scene workspaces (kept: meshes, turntables)."),
-    json_out: Optional[Path] = typer.Option(None, "--json", help="Write one record per scene to this JSON file."),
-    data: Optional[Path] = typer.Option(None, "--data", help="Data root (default $LTRACE_DATA or ../shared/data)."),
-) -> None:
-    """Fit + mesh each scene (fresh runs) and score the mesh: Chamfer-L1 (% of the GT bounding diameter),
-    normal consistency, F-score at 1 %, test PSNR, wall and CPU seconds; DTU: time and turntable."""
-    import json
-
-    from rich.console import Console
-    from stages import extract_mesh, fit_surface, ingest
-
-    from ltcli.geometry_bench import SCENES, GeometryBenchConfig, bench_scene, results_table
-    from ltcli.paths import data_root
-    from ltcli.workspace import Workspace
-
-    names = [s.strip() for s in scenes.split(",") if s.strip()]
-    bad = [s for s in names if s not in SCENES]
-    if bad or not names:
-        raise LtraceError(f"--scenes: unknown {bad or scenes!r} (choose from {', '.join(SCENES)})")
-    sets = _parse_overrides(overrides or [])
-    if any(sets[k] for k in sets if k not in ("fit-surface", "extract-mesh")):
-        raise LtraceError("bench geometry: --set takes fit-surface.KEY=VALUE or extract-mesh.KEY=VALUE only")
-    cfg = GeometryBenchConfig(preset=preset, iters=iters, resolution=resolution, largest_component=largest_component,
-                              dtu_downscale=dtu_downscale, budget_s=60.0 * budget_min, fit_params=sets["fit-surface"],
-                              mesh_params=sets["extract-mesh"])
-    root = data or data_root()
-    records = []
-    for name in names:
-        typer.echo(f"bench geometry: {name}")
-        records.append(bench_scene(name, Workspace(out / name), root, cfg, ingest.run, fit_surface.run, extract_mesh.run))
-        if json_out is not None:
-            json_out.parent.mkdir(parents=True, exist_ok=True)
-            json_out.write_text(json.dumps(records, indent=1))
-    Console(width=160).print(results_table(records, cfg))
-    for r in records:
-        typer.echo(f"{r['scene']}: turntable {r['turntable']}")
-    typer.echo("wall s grows with other work on the machine (load = 1-min load average at the start of the fit); "
-               "CPU s = process CPU time, all threads; Chamfer ± its standard error")
-
-
 # ---------------------------------------------------------------------------- visibility
 @app.command("visibility")
 def visibility_cmd(
@@ -456,10 +402,7 @@ def factorize_cmd(
     jitter: Optional[float] = typer.Option(None, "--jitter", min=0, help="Override the point jitter std (scene units)."),
     prior: Optional[Path] = typer.Option(None, "--prior", help="BRDF prior folder (default: the shipped one)."),
     visibility_online: Optional[str] = typer.Option(None, "--visibility-online", help="ltrace|volume: recompute "
-                                                    "visibility per batch from the visibility artifact's SDF (L-Tracing "
-                                                    "or NeuS volume integration) instead of reading its maps."),
-    online_backend: str = typer.Option("auto", "--online-backend", help="L-Tracing backend of --visibility-online "
-                                       "ltrace: auto (Numba on a grid SDF), numba or torch."),
+                                                    "visibility per batch (not built yet)."),
     seed: int = typer.Option(0, "--seed"),
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda[:N] (default: cuda when present)."),
     from_: Optional[str] = typer.Option(None, "--from", help="Visibility version, e.g. visibility/v002 (default: newest current)."),
@@ -468,11 +411,12 @@ def factorize_cmd(
     """Factorize albedo, BRDF and lighting from the surface and its visibility."""
     from stages import factorize
 
+    if visibility_online is not None:
+        raise NotBuiltError("--visibility-online is not built yet (factorize issue); nothing was written")
     ws = resolve_target(target, workspace)
     art = factorize.run(ws, {"brdf": brdf, "preset": preset, "iters": iters, "rays": rays, "weights": weights,
                              "albedo_smooth": albedo_smooth, "brdf_smooth": brdf_smooth, "jitter": jitter,
-                             "prior": str(prior) if prior else None, "visibility_online": visibility_online,
-                             "online_backend": online_backend, "seed": seed, "device": device,
+                             "prior": str(prior) if prior else None, "seed": seed, "device": device,
                              "from": from_, "force": force})
     m = art.metrics
     parts = [f"{k} {m[k]:.2f}" for k in ("rerender_psnr", "albedo_psnr_raw", "albedo_psnr_aligned", "light_corr")
@@ -480,82 +424,6 @@ def factorize_cmd(
     typer.echo(f"{art.path}: brdf {m['brdf_model']}, {', '.join(parts)}, {m['wall_s']:.0f} s")
     for step in m.get("auto", {}).get("steps", []):
         typer.echo(f"auto: {step}")
-
-
-@bench_app.command("factorize")
-def bench_factorize_cmd(
-    scene: str = typer.Option("blocks", "--scene", help="Built-in scene, rendered as an oracle (Lambertian, light "
-                              "piecewise constant on 16x32, direct light only)."),
-    views: int = typer.Option(24, "--views", min=1, help="Train views."),
-    eval_views: int = typer.Option(4, "--eval-views", min=1, help="Val views (scored) and test views."),
-    res: int = typer.Option(128, "--res", min=8, help="Image size, px."),
-    spp: int = typer.Option(256, "--spp", help="Samples per pixel (a power of 4)."),
-    iters: Optional[int] = typer.Option(None, "--iters", min=1, help="Oracle fit iterations (default: the fast preset's)."),
-    oracle: bool = typer.Option(True, "--oracle/--no-oracle", help="Ceiling + fit on exact (Embree) visibility."),
-    online: bool = typer.Option(True, "--online/--no-online", help="LT vs VI: the same factorization with visibility "
-                                "recomputed per batch by L-Tracing@20 (Numba, torch) and by volume integration."),
-    online_iters: int = typer.Option(150, "--online-iters", min=1, help="Iterations of each online run."),
-    online_rays: int = typer.Option(256, "--online-rays", min=1, help="Samples per iteration of each online run."),
-    out: Path = typer.Option(Path("runs/bench/factorize"), "--out", help="Workspace + results.md/.json folder."),
-) -> None:
-    """Oracle check (ceiling, albedo / re-render PSNR, light correlation) and the LT vs VI table."""
-    import os
-    import time
-
-    from rich.console import Console
-    from rich.table import Table
-    from stages import factorize, ingest, visibility
-
-    from ltcli.dataset import Dataset
-    from ltcli.factorize.bench import shading_ceiling, speed_ratio, write_results
-    from ltcli.synth import ensure_builtin
-    from ltcli.workspace import Workspace
-
-    folder = ensure_builtin(scene, views=views, eval_views=eval_views, res=res, spp=spp, direct_only=True, olat=0,
-                            oracle=True)
-    ws = Workspace(out / f"{scene}-oracle")
-    ds_art = ingest.run(ws, {"path": str(folder)})
-    keys = ("albedo_psnr_aligned", "albedo_psnr_raw", "rerender_psnr", "light_corr")
-    sections: dict[str, list[dict]] = {}
-    if oracle:
-        exact = visibility.run(ws, {"method": "mesh", "sdf": "gt-mesh", "views": "all"})
-        ceil = shading_ceiling(Dataset(ds_art), exact.path)
-        art = factorize.run(ws, {"brdf": "lambert", "iters": iters, "from": exact.ref, "force": True})
-        sections["oracle"] = [{"what": "ceiling: GT albedo + GT light + exact visibility, ltrace shading vs Mitsuba",
-                               "rerender_psnr": ceil["psnr"], "worst view": ceil["psnr_min_view"],
-                               "radiance ratio": ceil["radiance_ratio"], "samples": ceil["samples"]},
-                              {"what": f"fit: lambert, {art.params['preset']} preset, {art.ref}",
-                               **{k: art.metrics[k] for k in keys if k in art.metrics},
-                               "s_per_iter": art.metrics["s_per_iter"], "wall_s": art.metrics["wall_s"]}]
-    if online:
-        lt = visibility.run(ws, {"method": "ltrace", "sdf": "gt-mesh", "views": "all", "iters": 20})
-        rows = []
-        for label, method, backend in (("stored L-Tracing maps", None, "auto"), ("Ours, LT (Numba)", "ltrace", "numba"),
-                                       ("Ours, LT (torch)", "ltrace", "torch"), ("Ours, VI (torch)", "volume", "auto")):
-            cpu0 = time.process_time()
-            art = factorize.run(ws, {"brdf": "lambert", "iters": online_iters, "rays": online_rays, "from": lt.ref,
-                                     "visibility_online": method, "online_backend": backend, "force": True})
-            m = art.metrics
-            rows.append({"run": label, "s_per_iter": m["s_per_iter"],
-                         "vis_s_per_iter": m.get("online_vis_s_per_iter", 0.0), "total_s": m["wall_s"],
-                         "cpu_s": time.process_time() - cpu0, **{k: m[k] for k in keys[:3] if k in m}})
-        sections["LT vs VI"] = speed_ratio(rows)
-    load = os.getloadavg()[0]
-    header = (f"# ltrace bench factorize: {scene} oracle, {views} train + {eval_views} val views, {res} px, {spp} spp, "
-              f"direct light\n\nworkspace {ws.root}; 1-min load average at the end {load:.1f} on {os.cpu_count()} "
-              f"cores; online runs: {online_iters} iterations x {online_rays} samples, visibility from the GT-mesh "
-              "grid SDF (L-Tracing@20: the stored maps' tracer), outputs scored with the stored maps")
-    files = write_results(out, sections, header)
-    console = Console(width=200)
-    for title, rows in sections.items():
-        t = Table(title=f"ltrace bench factorize: {title}")
-        cols = list(dict.fromkeys(k for r in rows for k in r))
-        for c in cols:
-            t.add_column(c)
-        for r in rows:
-            t.add_row(*[f"{r[c]:.4g}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in cols])
-        console.print(t)
-    console.print("wrote " + ", ".join(str(f) for f in files))
 
 
 # ---------------------------------------------------------------------------- relight
@@ -782,61 +650,6 @@ def _run_relight(ws, relight_stage, probes: Optional[list[str]], extra: dict, fo
     return relight_stage.run(ws, {"probes": probes, **extra, "force": force})
 
 
-# ---------------------------------------------------------------------------- eval-chain
-@app.command("eval-chain")
-def eval_chain_cmd(
-    out: Path = typer.Option(Path("reports"), "--out", help="Report folder (replaced as a whole when the chain ends)."),
-    runs: Optional[Path] = typer.Option(None, "--runs", help="Workspaces folder (default: $LTRACE_RUNS or runs/, "
-                                        "+ /eval); reruns are cache hits."),
-    quick: bool = typer.Option(False, "--quick", help="Smoke-test sizes: one tiny scene, tiny lego (well under a minute)."),
-    scenes: Optional[str] = typer.Option(None, "--scenes", help="Built-in scenes, comma-separated (default blocks,thin,glossy)."),
-    views: Optional[int] = typer.Option(None, "--views", min=1, help="Train views per built-in scene [40]."),
-    eval_views: Optional[int] = typer.Option(None, "--eval-views", min=1, help="Val and test views each [4]."),
-    res: Optional[int] = typer.Option(None, "--res", min=8, help="Built-in image size, px [64]."),
-    spp: Optional[int] = typer.Option(None, "--spp", min=1, help="Mitsuba samples per pixel, a power of 4 [16]."),
-    surface_iters: Optional[int] = typer.Option(None, "--surface-iters", min=1, help="NeuS steps, fast preset [800]."),
-    mesh_res: Optional[int] = typer.Option(None, "--mesh-res", min=8, help="Marching-cubes resolution [128]."),
-    vis_downscale: Optional[int] = typer.Option(None, "--vis-downscale", min=1, help="Visibility at 1/N of the "
-                                                "train views' size, both methods [1]."),
-    lt_iters: Optional[int] = typer.Option(None, "--lt-iters", min=1, help="L-Tracing steps [20]."),
-    factorize_iters: Optional[int] = typer.Option(None, "--factorize-iters", min=1, help="Factorize steps [300]."),
-    probes: Optional[Path] = typer.Option(None, "--probes", help="Folder of test probes (default "
-                                          "$LTRACE_DATA/probes/blender_studiolights)."),
-    lego: Optional[Path] = typer.Option(None, "--lego", help="NeRF-synthetic folder for novel views (default "
-                                        "$LTRACE_DATA/multiview/nerf_synthetic_lego_400)."),
-    no_lego: bool = typer.Option(False, "--no-lego", help="Skip the lego novel-view fit."),
-    lego_downscale: Optional[int] = typer.Option(None, "--lego-downscale", min=1, help="Lego downscale [4: 100 px]."),
-    lego_views: Optional[int] = typer.Option(None, "--lego-views", min=1, help="Lego train views [100]."),
-    lego_iters: Optional[int] = typer.Option(None, "--lego-iters", min=1, help="Lego NeuS steps [1500]."),
-    lpips: Optional[str] = typer.Option(None, "--lpips", help="alex, vgg or none [alex; n/a without local weights]."),
-) -> None:
-    """The evaluation chain (make eval): every built-in scene with L-Tracing and volume visibility side
-    by side, lego novel views, and the paper's tables in one report folder."""
-    import dataclasses
-    import shlex
-
-    from stages import evaluate, extract_mesh, factorize, fit_surface, ingest, relight, visibility
-
-    from ltcli.evaluation.chain import FULL, QUICK, run_chain
-    from ltcli.paths import data_root
-    from ltcli.workspace import runs_root
-
-    given = {"views": views, "eval_views": eval_views, "res": res, "spp": spp, "surface_iters": surface_iters,
-             "mesh_res": mesh_res, "vis_downscale": vis_downscale, "lt_iters": lt_iters,
-             "factorize_iters": factorize_iters, "lego_downscale": lego_downscale, "lego_views": lego_views,
-             "lego_iters": lego_iters, "lpips": lpips,
-             "scenes": tuple(s.strip() for s in scenes.split(",")) if scenes else None,
-             "probes": str(probes) if probes else None, "lego": None if no_lego else (str(lego) if lego else None)}
-    size = dataclasses.replace(QUICK if quick else FULL, **{k: v for k, v in given.items() if v is not None})
-    if no_lego:
-        size = dataclasses.replace(size, lego=None)
-    fns = {"ingest": ingest.run, "fit-surface": fit_surface.run, "extract-mesh": extract_mesh.run,
-           "visibility": visibility.run, "factorize": factorize.run, "relight": relight.run, "evaluate": evaluate.run}
-    command = "ltrace " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-    run_chain(size.resolved(data_root()), runs or runs_root() / "eval", out, fns, command, log=typer.echo)
-    typer.echo((out / "SUMMARY.md").read_text())
-
-
 # ---------------------------------------------------------------------------- status
 @app.command("status")
 def status_cmd(
@@ -893,8 +706,6 @@ def synth_cmd(
     test_probes: Optional[Path] = typer.Option(None, "--test-probes", help="Folder of probes to relight val/test views with."),
     olat: int = typer.Option(4, "--olat", help="OLAT renders (single 16x32 texels) per val/test view, 0-8."),
     direct_only: bool = typer.Option(False, "--direct-only", help="Direct light only (max_depth 2) instead of 4 bounces."),
-    oracle: bool = typer.Option(False, "--oracle", help="Lambertian parts under a light piecewise constant on 16x32 "
-                                "(what the factorization represents exactly; use with --direct-only)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the camera placement and the samplers."),
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
 ) -> None:
@@ -907,7 +718,7 @@ def synth_cmd(
                            mesh=None if mesh is None else str(mesh), mesh_up=mesh_up,
                            probe=None if probe is None else str(probe), views=views, eval_views=eval_views,
                            res=res, spp=spp, test_probes=None if test_probes is None else str(test_probes),
-                           olat=olat, direct_only=direct_only, oracle=oracle, seed=seed)
+                           olat=olat, direct_only=direct_only, seed=seed)
     folder = synthesize(out, options, force=force)
     info = json.loads((folder / "synth.json").read_text())
     typer.echo(f"{folder}: {info['scene']}, {views} train + {eval_views} val + {eval_views} test views, "
