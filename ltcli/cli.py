@@ -402,7 +402,10 @@ def factorize_cmd(
     jitter: Optional[float] = typer.Option(None, "--jitter", min=0, help="Override the point jitter std (scene units)."),
     prior: Optional[Path] = typer.Option(None, "--prior", help="BRDF prior folder (default: the shipped one)."),
     visibility_online: Optional[str] = typer.Option(None, "--visibility-online", help="ltrace|volume: recompute "
-                                                    "visibility per batch (not built yet)."),
+                                                    "visibility per batch from the visibility artifact's SDF (L-Tracing "
+                                                    "or NeuS volume integration) instead of reading its maps."),
+    online_backend: str = typer.Option("auto", "--online-backend", help="L-Tracing backend of --visibility-online "
+                                       "ltrace: auto (Numba on a grid SDF), numba or torch."),
     seed: int = typer.Option(0, "--seed"),
     device: Optional[str] = typer.Option(None, "--device", help="cpu or cuda[:N] (default: cuda when present)."),
     from_: Optional[str] = typer.Option(None, "--from", help="Visibility version, e.g. visibility/v002 (default: newest current)."),
@@ -411,12 +414,11 @@ def factorize_cmd(
     """Factorize albedo, BRDF and lighting from the surface and its visibility."""
     from stages import factorize
 
-    if visibility_online is not None:
-        raise NotBuiltError("--visibility-online is not built yet (factorize issue); nothing was written")
     ws = resolve_target(target, workspace)
     art = factorize.run(ws, {"brdf": brdf, "preset": preset, "iters": iters, "rays": rays, "weights": weights,
                              "albedo_smooth": albedo_smooth, "brdf_smooth": brdf_smooth, "jitter": jitter,
-                             "prior": str(prior) if prior else None, "seed": seed, "device": device,
+                             "prior": str(prior) if prior else None, "visibility_online": visibility_online,
+                             "online_backend": online_backend, "seed": seed, "device": device,
                              "from": from_, "force": force})
     m = art.metrics
     parts = [f"{k} {m[k]:.2f}" for k in ("rerender_psnr", "albedo_psnr_raw", "albedo_psnr_aligned", "light_corr")
@@ -424,6 +426,82 @@ def factorize_cmd(
     typer.echo(f"{art.path}: brdf {m['brdf_model']}, {', '.join(parts)}, {m['wall_s']:.0f} s")
     for step in m.get("auto", {}).get("steps", []):
         typer.echo(f"auto: {step}")
+
+
+@bench_app.command("factorize")
+def bench_factorize_cmd(
+    scene: str = typer.Option("blocks", "--scene", help="Built-in scene, rendered as an oracle (Lambertian, light "
+                              "piecewise constant on 16x32, direct light only)."),
+    views: int = typer.Option(24, "--views", min=1, help="Train views."),
+    eval_views: int = typer.Option(4, "--eval-views", min=1, help="Val views (scored) and test views."),
+    res: int = typer.Option(128, "--res", min=8, help="Image size, px."),
+    spp: int = typer.Option(256, "--spp", help="Samples per pixel (a power of 4)."),
+    iters: Optional[int] = typer.Option(None, "--iters", min=1, help="Oracle fit iterations (default: the fast preset's)."),
+    oracle: bool = typer.Option(True, "--oracle/--no-oracle", help="Ceiling + fit on exact (Embree) visibility."),
+    online: bool = typer.Option(True, "--online/--no-online", help="LT vs VI: the same factorization with visibility "
+                                "recomputed per batch by L-Tracing@20 (Numba, torch) and by volume integration."),
+    online_iters: int = typer.Option(150, "--online-iters", min=1, help="Iterations of each online run."),
+    online_rays: int = typer.Option(256, "--online-rays", min=1, help="Samples per iteration of each online run."),
+    out: Path = typer.Option(Path("runs/bench/factorize"), "--out", help="Workspace + results.md/.json folder."),
+) -> None:
+    """Oracle check (ceiling, albedo / re-render PSNR, light correlation) and the LT vs VI table."""
+    import os
+    import time
+
+    from rich.console import Console
+    from rich.table import Table
+    from stages import factorize, ingest, visibility
+
+    from ltcli.dataset import Dataset
+    from ltcli.factorize.bench import shading_ceiling, speed_ratio, write_results
+    from ltcli.synth import ensure_builtin
+    from ltcli.workspace import Workspace
+
+    folder = ensure_builtin(scene, views=views, eval_views=eval_views, res=res, spp=spp, direct_only=True, olat=0,
+                            oracle=True)
+    ws = Workspace(out / f"{scene}-oracle")
+    ds_art = ingest.run(ws, {"path": str(folder)})
+    keys = ("albedo_psnr_aligned", "albedo_psnr_raw", "rerender_psnr", "light_corr")
+    sections: dict[str, list[dict]] = {}
+    if oracle:
+        exact = visibility.run(ws, {"method": "mesh", "sdf": "gt-mesh", "views": "all"})
+        ceil = shading_ceiling(Dataset(ds_art), exact.path)
+        art = factorize.run(ws, {"brdf": "lambert", "iters": iters, "from": exact.ref, "force": True})
+        sections["oracle"] = [{"what": "ceiling: GT albedo + GT light + exact visibility, ltrace shading vs Mitsuba",
+                               "rerender_psnr": ceil["psnr"], "worst view": ceil["psnr_min_view"],
+                               "radiance ratio": ceil["radiance_ratio"], "samples": ceil["samples"]},
+                              {"what": f"fit: lambert, {art.params['preset']} preset, {art.ref}",
+                               **{k: art.metrics[k] for k in keys if k in art.metrics},
+                               "s_per_iter": art.metrics["s_per_iter"], "wall_s": art.metrics["wall_s"]}]
+    if online:
+        lt = visibility.run(ws, {"method": "ltrace", "sdf": "gt-mesh", "views": "all", "iters": 20})
+        rows = []
+        for label, method, backend in (("stored L-Tracing maps", None, "auto"), ("Ours, LT (Numba)", "ltrace", "numba"),
+                                       ("Ours, LT (torch)", "ltrace", "torch"), ("Ours, VI (torch)", "volume", "auto")):
+            cpu0 = time.process_time()
+            art = factorize.run(ws, {"brdf": "lambert", "iters": online_iters, "rays": online_rays, "from": lt.ref,
+                                     "visibility_online": method, "online_backend": backend, "force": True})
+            m = art.metrics
+            rows.append({"run": label, "s_per_iter": m["s_per_iter"],
+                         "vis_s_per_iter": m.get("online_vis_s_per_iter", 0.0), "total_s": m["wall_s"],
+                         "cpu_s": time.process_time() - cpu0, **{k: m[k] for k in keys[:3] if k in m}})
+        sections["LT vs VI"] = speed_ratio(rows)
+    load = os.getloadavg()[0]
+    header = (f"# ltrace bench factorize: {scene} oracle, {views} train + {eval_views} val views, {res} px, {spp} spp, "
+              f"direct light\n\nworkspace {ws.root}; 1-min load average at the end {load:.1f} on {os.cpu_count()} "
+              f"cores; online runs: {online_iters} iterations x {online_rays} samples, visibility from the GT-mesh "
+              "grid SDF (L-Tracing@20: the stored maps' tracer), outputs scored with the stored maps")
+    files = write_results(out, sections, header)
+    console = Console(width=200)
+    for title, rows in sections.items():
+        t = Table(title=f"ltrace bench factorize: {title}")
+        cols = list(dict.fromkeys(k for r in rows for k in r))
+        for c in cols:
+            t.add_column(c)
+        for r in rows:
+            t.add_row(*[f"{r[c]:.4g}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in cols])
+        console.print(t)
+    console.print("wrote " + ", ".join(str(f) for f in files))
 
 
 # ---------------------------------------------------------------------------- relight
@@ -706,6 +784,8 @@ def synth_cmd(
     test_probes: Optional[Path] = typer.Option(None, "--test-probes", help="Folder of probes to relight val/test views with."),
     olat: int = typer.Option(4, "--olat", help="OLAT renders (single 16x32 texels) per val/test view, 0-8."),
     direct_only: bool = typer.Option(False, "--direct-only", help="Direct light only (max_depth 2) instead of 4 bounces."),
+    oracle: bool = typer.Option(False, "--oracle", help="Lambertian parts under a light piecewise constant on 16x32 "
+                                "(what the factorization represents exactly; use with --direct-only)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the camera placement and the samplers."),
     force: bool = typer.Option(False, "--force", help="Replace OUT if it exists."),
 ) -> None:
@@ -718,7 +798,7 @@ def synth_cmd(
                            mesh=None if mesh is None else str(mesh), mesh_up=mesh_up,
                            probe=None if probe is None else str(probe), views=views, eval_views=eval_views,
                            res=res, spp=spp, test_probes=None if test_probes is None else str(test_probes),
-                           olat=olat, direct_only=direct_only, seed=seed)
+                           olat=olat, direct_only=direct_only, oracle=oracle, seed=seed)
     folder = synthesize(out, options, force=force)
     info = json.loads((folder / "synth.json").read_text())
     typer.echo(f"{folder}: {info['scene']}, {views} train + {eval_views} val + {eval_views} test views, "

@@ -31,17 +31,16 @@ import trimesh
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ltcli.dataset import Dataset
-from ltcli.datasets.load import block_mean
 from ltcli.errors import LtraceError
 from ltcli.factorize.checkpoint import CHECKPOINT_NAME, save_factors
-from ltcli.factorize.evaluate import light_correlation, light_support
+from ltcli.factorize.evaluate import ground_truth_albedo, ground_truth_light, light_correlation, light_support
 from ltcli.factorize.inputs import ViewMaps, concat, light_grid_of, load_view, visibility_views
 from ltcli.factorize.models import BRDF_KINDS
 from ltcli.factorize.online import ONLINE_METHODS, OnlineVisibility
 from ltcli.factorize.samples import SurfaceSamples
 from ltcli.factorize.select import select_model
 from ltcli.factorize.train import LOSS_WEIGHTS, PRESETS, FactorizeConfig, Factorizer, fit, predict
-from ltcli.io import exr, probes
+from ltcli.io import exr
 from ltcli.io.images import write_png
 from ltcli.lights import LightGrid
 from ltcli.metrics.image import psnr, raw_and_aligned
@@ -49,12 +48,13 @@ from ltcli.reflectance.prior import SHIPPED_DIR, BRDFPrior
 from ltcli.sdf.base import SDF
 from ltcli.sdf.grid import GridSDF
 from ltcli.sdf.mesh_sdf import GT_GRID_BOUND, mesh_to_grid
+from ltcli.tracing.ltrace import BACKENDS
 from ltcli.tracing.params import LTraceParams
 from ltcli.workspace import Artifact, Workspace
 
 DEFAULTS: dict[str, Any] = {"brdf": "ggx", "preset": "fast", "iters": None, "rays": None, "weights": "paper",
                             "albedo_smooth": None, "brdf_smooth": None, "jitter": None, "prior": None,
-                            "visibility_online": None, "seed": 0, "device": None, "from": None, "dataset": None}
+                            "visibility_online": None, "online_backend": "auto", "seed": 0, "device": None, "from": None, "dataset": None}
 VAL_FRACTION = 0.05
 
 
@@ -69,6 +69,8 @@ def _params(params: dict) -> dict:
         raise LtraceError(f"--preset must be one of {', '.join(PRESETS)}; got {p['preset']!r}")
     if p["visibility_online"] not in (None, *ONLINE_METHODS):
         raise LtraceError(f"--visibility-online must be one of {', '.join(ONLINE_METHODS)}; got {p['visibility_online']!r}")
+    if p["online_backend"] not in BACKENDS:
+        raise LtraceError(f"--online-backend must be one of {', '.join(BACKENDS)}; got {p['online_backend']!r}")
     if p["weights"] not in LOSS_WEIGHTS:
         raise LtraceError(f"--weights must be one of {', '.join(LOSS_WEIGHTS)}; got {p['weights']!r}")
     for k in ("iters", "rays"):
@@ -146,16 +148,6 @@ def _curve(path: Path, history: dict[str, list[float]]) -> None:
     plt.close(fig)
 
 
-def _gt_light(ds: Dataset, grid) -> torch.Tensor | None:
-    path = ds.gt_light_path
-    if path is None:
-        return None
-    img = exr.read_rgb_exr(path)[..., :3]
-    if img.shape[:2] != (grid.h, grid.w):
-        img = probes.resample_probe(img, grid.h, grid.w)
-    return torch.as_tensor(np.asarray(img, np.float32).reshape(-1, 3))
-
-
 def _write_outputs(out: Path, model: Factorizer, samples: SurfaceSamples, maps: list[ViewMaps],
                    ds: Dataset, device: str) -> dict[str, torch.Tensor]:
     """Write the light and every view's maps; returns the predictions for ``samples``."""
@@ -200,10 +192,10 @@ def _online_sdf(ws: Workspace, ds: Dataset, vis_art: Artifact, inputs: dict[str,
 
 
 def online_visibility(ws: Workspace, ds: Dataset, vis_art: Artifact, method: str, grid: LightGrid,
-                      inputs: dict[str, Artifact], device: str = "cpu") -> OnlineVisibility:
+                      inputs: dict[str, Artifact], device: str = "cpu", backend: str = "auto") -> OnlineVisibility:
     """Per-batch visibility with the visibility artifact's SDF and L-Tracing knobs."""
     lt = LTraceParams(**{f.name: vis_art.params[f.name] for f in fields(LTraceParams) if f.name in vis_art.params})
-    return OnlineVisibility(method, _online_sdf(ws, ds, vis_art, inputs, device), grid, lt, device)
+    return OnlineVisibility(method, _online_sdf(ws, ds, vis_art, inputs, device), grid, lt, device, backend)
 
 
 def run(ws: Workspace, params: dict) -> Artifact:
@@ -220,7 +212,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
     online = None
     if p["visibility_online"] is not None:
         grid0 = light_grid_of(vis_art.path, visibility_views(vis_art.path)[0])
-        online = online_visibility(ws, ds, vis_art, p["visibility_online"], grid0, inputs, p["device"])
+        online = online_visibility(ws, ds, vis_art, p["visibility_online"], grid0, inputs, p["device"],
+                                   p["online_backend"])
     with ws.open_run("factors", stored, inputs=inputs, force=force) as run:
         if run.cached is not None:
             return run.cached
@@ -270,11 +263,9 @@ def _metrics(model: Factorizer, everything: SurfaceSamples, pred: dict[str, torc
     val_views = [i for i, m in enumerate(maps) if m.view.split != "train"]
     preds, gts, masks = [], [], []
     for vi in val_views:
-        gt = maps[vi].view.gt("albedo")
+        gt = ground_truth_albedo(maps[vi])
         if gt is None:
             continue
-        gt = gt if gt.shape[:2] == maps[vi].mask.shape else block_mean(gt, maps[vi].factor)
-        gt = np.repeat(gt, 3, -1) if gt.shape[-1] == 1 else gt[..., :3]       # a grey ground truth
         preds.append(_image(pred["albedo"], everything, vi, maps[vi], np.zeros(3)))
         gts.append(gt)
         masks.append(maps[vi].alpha)
@@ -282,7 +273,7 @@ def _metrics(model: Factorizer, everything: SurfaceSamples, pred: dict[str, torc
         r = raw_and_aligned(preds, gts, masks)
         out.update({"albedo_psnr_raw": r["raw"]["psnr"], "albedo_psnr_aligned": r["aligned"]["psnr"],
                     "albedo_scale": r["scale"]})
-    gt_light = _gt_light(ds, grid)
+    gt_light = ground_truth_light(ds, grid)
     if gt_light is not None:
         out["light_corr"] = light_correlation(model.light().detach().cpu(), gt_light, light_support(everything, grid))
     return out

@@ -1,7 +1,6 @@
 """Factorization on the oracle scene (tests/factorize_oracle.py): exact geometry and visibility,
 a known light, Lambertian albedo, radiance from the shading integral."""
 
-import math
 
 import pytest
 import torch

@@ -1,12 +1,40 @@
-"""Factor quality numbers that need no image: light correlation and light support."""
+"""Factor quality numbers that need no image (light correlation and light support) and the
+ground truth they are scored against (light on the grid, per-view albedo)."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
+from ltcli.dataset import Dataset
+from ltcli.datasets.load import block_mean
+from ltcli.factorize.inputs import ViewMaps
 from ltcli.factorize.samples import SurfaceSamples
+from ltcli.io import exr, probes
 from ltcli.lights import LightGrid
 from ltcli.reflectance.shading import grid_tensors
+
+
+def ground_truth_albedo(m: ViewMaps) -> np.ndarray | None:
+    """A view's ground-truth albedo (h, w, 3) linear RGB at its maps' resolution (block-averaged
+    from the image's; a grey one repeated over RGB), or None without one."""
+    gt = m.view.gt("albedo")
+    if gt is None:
+        return None
+    gt = gt if gt.shape[:2] == m.mask.shape else block_mean(gt, m.factor)
+    return np.repeat(gt, 3, -1) if gt.shape[-1] == 1 else gt[..., :3]
+
+
+def ground_truth_light(ds: Dataset, grid: LightGrid) -> torch.Tensor | None:
+    """The dataset's ground-truth light on ``grid`` (L, 3) float32 linear (resampled by solid-angle
+    area average when stored at another size), or None without one."""
+    path = ds.gt_light_path
+    if path is None:
+        return None
+    img = exr.read_rgb_exr(path)[..., :3]
+    if img.shape[:2] != (grid.h, grid.w):
+        img = probes.resample_probe(img, grid.h, grid.w)
+    return torch.as_tensor(np.asarray(img, np.float32).reshape(-1, 3))
 
 
 def light_support(samples: SurfaceSamples, grid: LightGrid, chunk: int = 65536) -> torch.Tensor:

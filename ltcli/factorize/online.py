@@ -4,7 +4,7 @@ stage 2 does, instead of read from the visibility artifact's maps.
 Each call traces the batch's surface points (P, 3) with unit normals (P, 3) (normalized world
 frame) toward every texel direction of the light grid (``LightGrid.directions``, row-major
 lat-long, +Z up) through the tracing API: ``ltrace`` = L-Tracing (``trace_visibility``: the Numba
-kernel on a CPU grid SDF, torch otherwise; binary), ``volume`` = NeuS volume integration
+kernel on a CPU grid SDF, torch otherwise, or the one ``backend`` names; binary), ``volume`` = NeuS volume integration
 (``volume_visibility``: 64 + 128 samples per ray; continuous). Back-facing pairs are 0. The SDF and
 the tracer settings are those the visibility artifact was made with (``online_sdf``), so online
 L-Tracing reproduces the stored maps' decisions on the same points.
@@ -37,6 +37,7 @@ class OnlineVisibility:
     grid: LightGrid
     lt: LTraceParams = field(default_factory=LTraceParams)
     device: str = "cpu"
+    backend: str = "auto"             # L-Tracing backend (ltcli.tracing.ltrace.BACKENDS)
     seconds: float = 0.0
     calls: int = 0
 
@@ -50,7 +51,7 @@ class OnlineVisibility:
         p = points.detach().cpu().numpy().astype(np.float32)
         n = normals.detach().cpu().numpy().astype(np.float32)
         if self.method == "ltrace":
-            vis = trace_visibility(self.sdf, p, n, self._dirs, self.lt).vis.astype(np.float32)
+            vis = trace_visibility(self.sdf, p, n, self._dirs, self.lt, backend=self.backend).vis.astype(np.float32)
         else:
             vp = VolumeParams(start=self.lt.start, sphere_radius=self.lt.sphere_radius, seed=self.calls)
             vis = volume_visibility(self.sdf, p, n, self._dirs, vp, device=self.device)
