@@ -12,7 +12,7 @@ from ltcli.lights import LightGrid
 from ltcli.sdf.analytic import Box, Plane, Scaled, Shell, Sphere, Union, torus_box_scene
 from ltcli.tracing.ltrace import trace_visibility
 from ltcli.tracing.params import (ARRIVED, BACKFACING, HIT_OTHER, HIT_SELF, TIMEOUT_OCCLUDED, TIMEOUT_VISIBLE,
-                                  LTraceParams, iteration_bound)
+                                  LTraceParams, iteration_bound, start_distances)
 
 RNG = np.random.default_rng(1)
 
@@ -134,6 +134,16 @@ def test_tail_check_finishes_a_march_parallel_to_a_wall_and_still_finds_occluder
     for sdf, want in ((scene, 1), (Union(Plane(), wall, slab), 0)):
         g = sdf.to_grid(128, 1.0)
         assert trace_visibility(g, x, n, w, LTraceParams(), backend="numba").vis[0, 0] == want
+
+
+def test_start_is_the_earlier_exit_of_the_sphere_and_the_grid_box():
+    x = np.array([[0, 0, 0], [0, 0, 0], [0.2, 0, 0], [0, 0, 0]], np.float32)
+    w = np.array([[1, 0, 0], [1, 1, 0], [-1, 0, 0], [0, 0, -1]], np.float32)
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    t = start_distances(x, w, LTraceParams(), box=0.5)
+    np.testing.assert_allclose(t, [0.5, 0.5 * math.sqrt(2), 0.7, 0.5], rtol=1e-6)
+    np.testing.assert_allclose(start_distances(x, w, LTraceParams(), box=2.0), [1.05, 1.05, 1.25, 1.05], rtol=1e-6)
+    np.testing.assert_allclose(start_distances(x, w, LTraceParams(start=0.3), box=0.1), 0.3)
 
 
 def test_points_on_inside_outside_a_sphere():

@@ -83,6 +83,7 @@ def trace_visibility(sdf: SDF, points: np.ndarray, normals: np.ndarray, dirs: np
     steps = np.zeros((n_pts, n_l), np.uint16)
     status = np.zeros((n_pts, n_l), np.uint8)
     step_pts = max(1, chunk_rays // max(n_l, 1))
+    box = sdf.bound if isinstance(sdf, GridSDF) else None  # no surface outside a grid's box
     if be == "torch":
         dev = sdf.values.device if isinstance(sdf, GridSDF) else getattr(sdf, "device", torch.device("cpu"))
         dirs_t = torch.as_tensor(dirs, device=dev)
@@ -95,7 +96,7 @@ def trace_visibility(sdf: SDF, points: np.ndarray, normals: np.ndarray, dirs: np
         if be == "numba":
             status[sl], steps[sl] = march_numba(sdf, points[sl], normals[sl], dirs, fx, params)  # type: ignore[arg-type]
         else:
-            pairs = make_pairs(points[sl], normals[sl], dirs, params, fx)
+            pairs = make_pairs(points[sl], normals[sl], dirs, params, fx, box)
             st, ns = march_torch(sdf, torch.as_tensor(points[sl], device=dev), dirs_t, pairs, params)
             status[sl][pairs.pi, pairs.li] = st
             steps[sl][pairs.pi, pairs.li] = ns

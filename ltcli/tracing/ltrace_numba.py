@@ -63,7 +63,7 @@ def _lookup(g, bound, scale, rm1, px, py, pz):
 
 
 @njit(inline="always", cache=True)
-def _setup(pts, nrm, dirs, fx, p, q, start, r2, adaptive, iters, cap, radius):
+def _setup(pts, nrm, dirs, fx, p, q, start, r2, box, adaptive, iters, cap, radius):
     """Per-ray setup of pair (p, q), as ``ltcli.tracing.pairs.make_pairs`` (float64, same order).
 
     Returns (cos, r0, slack, budget); cos <= 0 means back-facing (not traced)."""
@@ -78,7 +78,15 @@ def _setup(pts, nrm, dirs, fx, p, q, start, r2, adaptive, iters, cap, radius):
         b = x0 * np.float64(dirs[q, 0]) + x1 * np.float64(dirs[q, 1]) + x2 * np.float64(dirs[q, 2])
         cc = x0 * x0 + x1 * x1 + x2 * x2 - r2
         disc = max(b * b - cc, 0.0)
-        t0 = max(-b + math.sqrt(disc), 0.0)
+        t0 = -b + math.sqrt(disc)
+        for a in range(3):  # or where the ray leaves the grid's box, if earlier
+            wa = np.float64(dirs[q, a])
+            xa = np.float64(pts[p, a])
+            if wa > 0.0:
+                t0 = min(t0, (box - xa) / wa)
+            elif wa < 0.0:
+                t0 = min(t0, (-box - xa) / wa)
+        t0 = max(t0, 0.0)
     budget = iters
     if adaptive > 0.0:
         s = min(c, 1.0)
@@ -96,7 +104,7 @@ def _setup(pts, nrm, dirs, fx, p, q, start, r2, adaptive, iters, cap, radius):
 
 
 @njit(parallel=True, cache=True)
-def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, adaptive, iters, cap, converge, eps,
+def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, box, adaptive, iters, cap, converge, eps,
                   offset, lip, relax, radius, omd, tail, status, steps):
     n_p, n_l = status.shape
     pts_per_block = max(1, BLOCK // n_l)
@@ -131,7 +139,7 @@ def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, adaptive,
                     k = nxt
                     nxt += 1
                     p, q = k // n_l, k % n_l
-                    c, t0, slk, bg = _setup(pts, nrm, dirs, fx, p, q, start, r2, adaptive, iters, cap, radius)
+                    c, t0, slk, bg = _setup(pts, nrm, dirs, fx, p, q, start, r2, box, adaptive, iters, cap, radius)
                     if c > 0.0:
                         lk[j] = k
                         act[j] = True
@@ -205,7 +213,7 @@ def march_numba(grid: GridSDF, points: np.ndarray, normals: np.ndarray, dirs: np
     f32 = np.float32
     c32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
     _march_kernel(g, f32(grid.bound), f32((grid.res - 1) / (2.0 * grid.bound)), f32(grid.res - 1), c32(points),
-                  c32(normals), c32(dirs), c32(fx), float(params.start or 0.0), float(params.sphere_radius) ** 2,
+                  c32(normals), c32(dirs), c32(fx), float(params.start or 0.0), float(params.sphere_radius) ** 2, grid.bound,
                   float(params.adaptive or 0.0), int(params.iters), int(params.adaptive_cap),
                   params.rule == "converge", f32(params.eps), f32(params.offset), f32(params.lipschitz),
                   f32(params.relax), f32(params.radius), f32(1.0 - params.delta), int(params.tail), status, steps)

@@ -44,13 +44,14 @@ def front_facing_cos(normals: np.ndarray, dirs: np.ndarray) -> np.ndarray:
 
 
 def make_pairs(points: np.ndarray, normals: np.ndarray, dirs: np.ndarray, params: LTraceParams,
-               fx: np.ndarray | None = None) -> RayPairs:
+               fx: np.ndarray | None = None, box: float | None = None) -> RayPairs:
     """Pairs with n.w > 0 of points (P,3), unit normals (P,3), unit light directions (L,3);
-    fx (P,) the SDF at the points (None: taken as 0)."""
+    fx (P,) the SDF at the points (None: taken as 0); box: a grid SDF's half-extent
+    (``params.start_distances``)."""
     cos = front_facing_cos(normals, dirs)
     pi, li = np.nonzero(cos > 0)
     c = cos[pi, li]
-    t0 = start_distances(points[pi], dirs[li], params)
+    t0 = start_distances(points[pi], dirs[li], params, box)
     budget = np.full(pi.shape[0], params.iters, dtype=np.int32)
     if params.adaptive is not None:
         nb = np.minimum(iteration_bound(params.adaptive, t0, np.minimum(c, 1.0)) + 1, params.adaptive_cap)

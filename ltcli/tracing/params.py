@@ -6,7 +6,8 @@ p = x + r w with r <- r - relax * f(p) / lipschitz. r is the remaining distance 
 
 Start distance T (``start``):
 - ``None`` (ltrace default): where the ray leaves the bounding sphere |p| = ``sphere_radius``
-  = 1.05 (the object lies inside the unit sphere, so the march starts outside every surface);
+  = 1.05 (the object lies inside the unit sphere, so the march starts outside every surface),
+  or a grid SDF's box, when that comes first (no surface lies outside the box);
 - a number s: T = s, the paper's official code (s = 0.5: "about out of the bounding sphere").
 
 Termination (the decision), ``rule``:
@@ -129,8 +130,13 @@ def iteration_bound(q: float | np.ndarray, eps0: float | np.ndarray, sin_phi: fl
     return out
 
 
-def start_distances(points: np.ndarray, dirs: np.ndarray, params: LTraceParams) -> np.ndarray:
-    """T for points (M,3) and unit directions (M,3), float64 (M,) (module docstring)."""
+def start_distances(points: np.ndarray, dirs: np.ndarray, params: LTraceParams,
+                    box: float | None = None) -> np.ndarray:
+    """T for points (M,3) and unit directions (M,3), float64 (M,) (module docstring).
+
+    ``box`` b: the field has no surface outside the cube [-b, b]^3 (a ``GridSDF``'s box: its lookup
+    is positive there), so the default start is where the ray leaves the sphere *or* the cube,
+    whichever comes first (the steps between the two would only cross empty space)."""
     if params.start is not None:
         return np.full(points.shape[0], float(params.start))
     x = points.astype(np.float64)
@@ -138,4 +144,10 @@ def start_distances(points: np.ndarray, dirs: np.ndarray, params: LTraceParams) 
     b = x[:, 0] * w[:, 0] + x[:, 1] * w[:, 1] + x[:, 2] * w[:, 2]
     cc = x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1] + x[:, 2] * x[:, 2] - params.sphere_radius**2
     disc = np.maximum(b * b - cc, 0.0)
-    return np.maximum(-b + np.sqrt(disc), 0.0)
+    t = -b + np.sqrt(disc)
+    if box is not None:
+        for a in range(3):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ta = np.where(w[:, a] > 0, (box - x[:, a]) / w[:, a], np.where(w[:, a] < 0, (-box - x[:, a]) / w[:, a], np.inf))
+            t = np.minimum(t, ta)
+    return np.maximum(t, 0.0)
