@@ -7,8 +7,8 @@
   visibility) this is what a perfect factorization would score; the rest is Monte Carlo noise,
   pixel footprints (a pixel averages what its centre's point and normal stand for) and texels
   partly shadowed (one visibility decision per texel centre).
-- **Tables**: ``write_results`` writes ``results.json`` and ``results.md`` (one markdown table per
-  section) into the output folder.
+- **Tables**: ``write_results`` merges each run's sections into ``results.json`` and rewrites
+  ``results.md`` (one markdown table per section) in the output folder.
 
 PSNRs are ``ltcli.metrics.image.psnr`` (sRGB, foreground samples), as the stage's rerender_psnr.
 """
@@ -58,16 +58,21 @@ def shading_ceiling(ds: Dataset, vis_dir: Path) -> dict[str, float]:
 
 
 def write_results(out: Path, sections: dict[str, list[dict]], header: str) -> list[Path]:
-    """``results.json`` ({section: rows}) and ``results.md`` (``header`` then one table per section)
-    in ``out``; returns the two paths."""
+    """Merge ``sections`` into ``out/results.json`` ({section: {"header", "rows"}}; a section run
+    again replaces its old rows) and rewrite ``out/results.md`` (per section its header line and
+    a table); returns the two paths."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(sections, indent=1))
-    lines = [header, ""]
-    for title, rows in sections.items():
+    path = out / "results.json"
+    merged = json.loads(path.read_text()) if path.is_file() else {}
+    merged.update({title: {"header": header, "rows": rows} for title, rows in sections.items()})
+    path.write_text(json.dumps(merged, indent=1))
+    lines = ["# ltrace bench factorize", ""]
+    for title, sec in merged.items():
+        rows = sec["rows"]
         if not rows:
             continue
         cols = list(dict.fromkeys(k for r in rows for k in r))
-        lines += [f"## {title}", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        lines += [f"## {title}", "", sec["header"], "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
         lines += ["| " + " | ".join(_fmt(r.get(c, "")) for c in cols) + " |" for r in rows]
         lines.append("")
     (out / "results.md").write_text("\n".join(lines))
