@@ -3,7 +3,10 @@
 Inputs: the dataset artifact (images, cameras, ground truth) and a visibility artifact with
 per-view maps (``ltcli.factorize.inputs``); train views are fitted, val views (when the
 visibility artifact has them) validate (``--brdf auto``) and are scored. Without val maps, a
-fixed 5 % of the train samples validates and scores re-rendering.
+fixed 5 % of the train samples validates and scores re-rendering. With ``visibility_online``
+(``ltrace`` | ``volume``) every training batch's visibility is recomputed from the SDF the
+visibility artifact traced, with its L-Tracing knobs (``online_visibility``; the paper's stage
+2), instead of read from the maps; outputs and metrics still use the maps.
 
 Payload: ``checkpoint.pt`` (``ltcli.factorize.checkpoint``), ``light.exr`` (learned light,
 lat-long H x W RGB linear) + ``light.png`` (scaled by 1 / its 99th percentile, so the preview
@@ -13,7 +16,8 @@ each with a PNG preview, ``training_curve.png``.
 Metrics: brdf_model, wall_s, s_per_iter, samples_train, samples_val, light_grid, rerender_psnr
 (foreground, val views or held-out samples), and where ground truth exists albedo_psnr_raw /
 albedo_psnr_aligned (per-channel least squares over all val views, ``ltcli.metrics.image``) and
-light_corr (``ltcli.factorize.evaluate.light_correlation`` over the supported texels).
+light_corr (``ltcli.factorize.evaluate.light_correlation`` over the supported texels);
+visibility_online, online_vis_s and online_vis_s_per_iter (seconds tracing batches).
 """
 
 from __future__ import annotations
