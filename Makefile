@@ -44,8 +44,14 @@ bench: setup
 	$(LTRACE) bench relight --probe $(PROBES)/city.exr
 	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 4 --iters 2000
 
+# The evaluation chain: blocks, thin, glossy with L-Tracing@20 and volume visibility side by side,
+# lego novel views, the supplementary's Tables 1-3 in reports/ (SUMMARY.md, tables, plots, contact
+# sheets). Sizes are ltrace eval-chain options (EVAL_SETS, e.g. --surface-iters 800); reruns are cache
+# hits on runs/eval. EVAL_SETS=--quick is the smoke-test size.
+EVAL_SETS ?=
+
 eval: setup
-	@echo "make eval: the evaluation chain over the built-in scenes is not built yet (relight/evaluate issue)"; exit 1
+	LTRACE_PROBES="$(PROBES)" $(LTRACE) eval-chain --out reports $(EVAL_SETS)
 
 clean:
 	rm -rf runs reports/cache .pytest_cache

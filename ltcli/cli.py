@@ -437,10 +437,6 @@ def bench_factorize_cmd(
     res: int = typer.Option(128, "--res", min=8, help="Image size, px."),
     spp: int = typer.Option(256, "--spp", help="Samples per pixel (a power of 4)."),
     iters: Optional[int] = typer.Option(None, "--iters", min=1, help="Oracle fit iterations (default: the fast preset's)."),
-    albedo_smooth: Optional[float] = typer.Option(None, "--albedo-smooth", min=0, help="Also fit the oracle with this "
-                                                  "albedo smoothness weight (an extra row; the paper's is 0.005)."),
-    jitter: Optional[float] = typer.Option(None, "--jitter", min=0, help="Point jitter std of that extra row (paper: 0.01)."),
-    threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads (1: no oversubscription on a shared CPU)."),
     oracle: bool = typer.Option(True, "--oracle/--no-oracle", help="Ceiling + fit on exact (Embree) visibility."),
     online: bool = typer.Option(True, "--online/--no-online", help="LT vs VI: the same factorization with visibility "
                                 "recomputed per batch by L-Tracing@20 (Numba, torch) and by volume integration."),
@@ -461,9 +457,6 @@ def bench_factorize_cmd(
     from ltcli.synth import ensure_builtin
     from ltcli.workspace import Workspace
 
-    import torch
-
-    torch.set_num_threads(threads)
     folder = ensure_builtin(scene, views=views, eval_views=eval_views, res=res, spp=spp, direct_only=True, olat=0,
                             oracle=True)
     ws = Workspace(out / f"{scene}-oracle")
@@ -473,16 +466,13 @@ def bench_factorize_cmd(
     if oracle:
         exact = visibility.run(ws, {"method": "mesh", "sdf": "gt-mesh", "views": "all"})
         ceil = shading_ceiling(Dataset(ds_art), exact.path)
+        art = factorize.run(ws, {"brdf": "lambert", "iters": iters, "from": exact.ref, "force": True})
         sections["oracle"] = [{"what": "ceiling: GT albedo + GT light + exact visibility, ltrace shading vs Mitsuba",
                                "rerender_psnr": ceil["psnr"], "worst view": ceil["psnr_min_view"],
-                               "radiance ratio": ceil["radiance_ratio"], "samples": ceil["samples"]}]
-        variants = [{}] + ([{"albedo_smooth": albedo_smooth, "jitter": jitter}] if albedo_smooth or jitter else [])
-        for extra in variants:      # cached when current: the quality, not the time, is the point here
-            art = factorize.run(ws, {"brdf": "lambert", "iters": iters, "from": exact.ref, **extra})
-            w = ", ".join(f"{k} {v}" for k, v in extra.items() if v is not None) or "paper weights"
-            sections["oracle"].append({"what": f"fit: lambert, {art.params['preset']} preset, {w}, {art.ref}",
-                                       **{k: art.metrics[k] for k in keys if k in art.metrics},
-                                       "s_per_iter": art.metrics["s_per_iter"], "wall_s": art.metrics["wall_s"]})
+                               "radiance ratio": ceil["radiance_ratio"], "samples": ceil["samples"]},
+                              {"what": f"fit: lambert, {art.params['preset']} preset, {art.ref}",
+                               **{k: art.metrics[k] for k in keys if k in art.metrics},
+                               "s_per_iter": art.metrics["s_per_iter"], "wall_s": art.metrics["wall_s"]}]
     if online:
         lt = visibility.run(ws, {"method": "ltrace", "sdf": "gt-mesh", "views": "all", "iters": 20})
         rows = []
@@ -497,11 +487,10 @@ def bench_factorize_cmd(
                          "cpu_s": time.process_time() - cpu0, **{k: m[k] for k in keys[:3] if k in m}})
         sections["LT vs VI"] = speed_ratio(rows)
     load = os.getloadavg()[0]
-    header = (f"`ltrace bench factorize --scene {scene} --views {views} --eval-views {eval_views} --res {res} --spp {spp}`"
-              f" (oracle, direct light); workspace {ws.root}; 1-min load average at the end {load:.1f} on "
-              f"{os.cpu_count()} cores, torch threads {threads}; online runs: {online_iters} iterations x {online_rays} "
-              "samples, visibility from the GT-mesh grid SDF (L-Tracing@20: the stored maps' tracer), outputs "
-              "scored with the stored maps; s_per_iter / total_s are wall seconds, cpu_s process CPU seconds")
+    header = (f"# ltrace bench factorize: {scene} oracle, {views} train + {eval_views} val views, {res} px, {spp} spp, "
+              f"direct light\n\nworkspace {ws.root}; 1-min load average at the end {load:.1f} on {os.cpu_count()} "
+              f"cores; online runs: {online_iters} iterations x {online_rays} samples, visibility from the GT-mesh "
+              "grid SDF (L-Tracing@20: the stored maps' tracer), outputs scored with the stored maps")
     files = write_results(out, sections, header)
     console = Console(width=200)
     for title, rows in sections.items():
@@ -737,6 +726,64 @@ def _run_relight(ws, relight_stage, probes: Optional[list[str]], extra: dict, fo
         if not probes:
             return None
     return relight_stage.run(ws, {"probes": probes, **extra, "force": force})
+
+
+# ---------------------------------------------------------------------------- eval-chain
+@app.command("eval-chain")
+def eval_chain_cmd(
+    out: Path = typer.Option(Path("reports"), "--out", help="Report folder (replaced as a whole when the chain ends)."),
+    runs: Optional[Path] = typer.Option(None, "--runs", help="Workspaces folder (default: $LTRACE_RUNS or runs/, "
+                                        "+ /eval); reruns are cache hits."),
+    quick: bool = typer.Option(False, "--quick", help="Smoke-test sizes: one tiny scene, tiny lego (well under a minute)."),
+    scenes: Optional[str] = typer.Option(None, "--scenes", help="Built-in scenes, comma-separated (default blocks,thin,glossy)."),
+    views: Optional[int] = typer.Option(None, "--views", min=1, help="Train views per built-in scene [24]."),
+    eval_views: Optional[int] = typer.Option(None, "--eval-views", min=1, help="Val and test views each [2]."),
+    res: Optional[int] = typer.Option(None, "--res", min=8, help="Built-in image size, px [64]."),
+    spp: Optional[int] = typer.Option(None, "--spp", min=1, help="Mitsuba samples per pixel, a power of 4 [16]."),
+    surface_iters: Optional[int] = typer.Option(None, "--surface-iters", min=1, help="NeuS steps, fast preset [600]."),
+    mesh_res: Optional[int] = typer.Option(None, "--mesh-res", min=8, help="Marching-cubes resolution [96]."),
+    grid_res: Optional[int] = typer.Option(None, "--grid-res", min=8, help="Saved SDF grid resolution [64]."),
+    vis_every: Optional[int] = typer.Option(None, "--vis-every", min=1, help="Visibility (and so factorize) on "
+                                            "every N-th train view [3]."),
+    vis_downscale: Optional[int] = typer.Option(None, "--vis-downscale", min=1, help="Visibility at 1/N of the "
+                                                "train views' size, both methods [1]."),
+    lt_iters: Optional[int] = typer.Option(None, "--lt-iters", min=1, help="L-Tracing steps [20]."),
+    factorize_iters: Optional[int] = typer.Option(None, "--factorize-iters", min=1, help="Factorize steps [300]."),
+    probes: Optional[Path] = typer.Option(None, "--probes", help="Folder of test probes (default "
+                                          "$LTRACE_DATA/probes/blender_studiolights)."),
+    lego: Optional[Path] = typer.Option(None, "--lego", help="NeRF-synthetic folder for novel views (default "
+                                        "$LTRACE_DATA/multiview/nerf_synthetic_lego_400)."),
+    no_lego: bool = typer.Option(False, "--no-lego", help="Skip the lego novel-view fit."),
+    lego_downscale: Optional[int] = typer.Option(None, "--lego-downscale", min=1, help="Lego downscale [4: 100 px]."),
+    lego_views: Optional[int] = typer.Option(None, "--lego-views", min=1, help="Lego train views [40]."),
+    lego_iters: Optional[int] = typer.Option(None, "--lego-iters", min=1, help="Lego NeuS steps [800]."),
+    lpips: Optional[str] = typer.Option(None, "--lpips", help="alex, vgg or none [alex; n/a without local weights]."),
+) -> None:
+    """The evaluation chain (make eval): every built-in scene with L-Tracing and volume visibility side
+    by side, lego novel views, and the paper's tables in one report folder."""
+    import dataclasses
+    import shlex
+
+    from stages import evaluate, extract_mesh, factorize, fit_surface, ingest, relight, visibility
+
+    from ltcli.evaluation.chain import FULL, QUICK, run_chain
+    from ltcli.paths import data_root
+    from ltcli.workspace import runs_root
+
+    given = {"views": views, "eval_views": eval_views, "res": res, "spp": spp, "surface_iters": surface_iters,
+             "mesh_res": mesh_res, "grid_res": grid_res, "vis_every": vis_every, "vis_downscale": vis_downscale, "lt_iters": lt_iters,
+             "factorize_iters": factorize_iters, "lego_downscale": lego_downscale, "lego_views": lego_views,
+             "lego_iters": lego_iters, "lpips": lpips,
+             "scenes": tuple(s.strip() for s in scenes.split(",")) if scenes else None,
+             "probes": str(probes) if probes else None, "lego": None if no_lego else (str(lego) if lego else None)}
+    size = dataclasses.replace(QUICK if quick else FULL, **{k: v for k, v in given.items() if v is not None})
+    if no_lego:
+        size = dataclasses.replace(size, lego=None)
+    fns = {"ingest": ingest.run, "fit-surface": fit_surface.run, "extract-mesh": extract_mesh.run,
+           "visibility": visibility.run, "factorize": factorize.run, "relight": relight.run, "evaluate": evaluate.run}
+    command = "ltrace " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    run_chain(size.resolved(data_root()), runs or runs_root() / "eval", out, fns, command, log=typer.echo)
+    typer.echo((out / "SUMMARY.md").read_text())
 
 
 # ---------------------------------------------------------------------------- status

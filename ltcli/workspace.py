@@ -25,8 +25,9 @@ Guarantees:
   workspace, e.g. a dataset folder) equal an existing artifact's returns that artifact.
 - **Stale detection**: an artifact is *stale* when an input is missing, was modified (digest differs),
   is itself stale or superseded; it is *superseded* when a newer version of the same stage was made
-  with the same params (a ``--force`` rerun, or a re-ingest of a changed source). Versions made with
-  different params live side by side and are all current; ``--from`` picks one, default the newest
+  with the same params from the same upstream versions (a ``--force`` rerun, or a re-ingest of a
+  changed source). Versions made with different params, or from other upstream versions (factors of
+  two visibility versions), live side by side and are all current; ``--from`` picks one, default the newest
   current one.
 - **Validated**: every manifest is checked against ``schemas/artifact.v1.json`` (the envelope) and
   ``schemas/<stage>.v<N>.json`` on write and on read; an unknown stage or newer schema version is a
@@ -290,9 +291,14 @@ class Workspace:
         return state
 
     def _superseded(self, art: Artifact) -> bool:
+        """A newer version with the same params made from the same upstream versions (a --force
+        rerun, a re-ingest); one made from other upstream versions (factors of another
+        visibility version) lives side by side."""
         key = canonical(art.params)
+        refs = sorted(r["ref"] for r in art.inputs.values())
         return any(
             _version_num(o.version) > _version_num(art.version) and canonical(o.params) == key
+            and sorted(r["ref"] for r in o.inputs.values()) == refs
             for o in self.versions(art.stage)
         )
 

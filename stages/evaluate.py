@@ -2,7 +2,8 @@
 artifact of tables and plots.
 
 Methods: one per relight artifact (default every current one), plus "NeuS" (the fitted
-surface's own radiance-field test renders, novel views only), labelled by the visibility
+surface's own radiance-field test renders, novel views only; with no relight artifact, the newest
+current surface alone, e.g. a dataset fitted for novel-view synthesis only), labelled by the visibility
 method its factors were trained with, as the supplementary does ("Ours, LT" = L-Tracing,
 "Ours, VI" = volume integration, "Ours, mesh" = mesh ray casting; the relight version is
 appended when two share a label). Per method, on the relight's views (``ltcli.evaluation.scoring``):
@@ -164,29 +165,6 @@ def _artifact_records(scene: str, method: str, table: str, art: Artifact | None,
             if isinstance(art.metrics.get(k), (int, float))]
 
 
-def _plots(out: Path, records: list[Record]) -> list[str]:
-    """Write the plots the records support; returns their payload paths."""
-    (out / "plots").mkdir()
-    made = []
-    total = {(r.scene, r.method): r.value for r in records if r.table == "time" and r.metric == "total"}
-    for table, name, ylabel in (("relight_aligned", "pareto_relight.png", "relit PSNR, aligned (dB)"),
-                                ("novel_view", "psnr_vs_time.png", "novel-view PSNR (dB)")):
-        pts = [(f"{r.method} ({r.scene})", total[(r.scene, r.method)], r.value) for r in records
-               if r.table == table and r.metric == "psnr" and r.value is not None and np.isfinite(r.value)
-               and (total.get((r.scene, r.method)) or 0) > 0]
-        if not pts:
-            continue
-        labels, secs, vals = zip(*pts)
-        if name.startswith("pareto"):
-            plots.pareto_plot(out / "plots" / name, list(labels), list(secs), list(vals), ylabel,
-                              title="speed / accuracy: relighting")
-        else:
-            plots.curve_plot(out / "plots" / name, {lab: ([s], [v]) for lab, s, v in pts}, ylabel,
-                             title="novel-view PSNR vs wall time of the chain")
-        made.append(f"plots/{name}")
-    return made
-
-
 def run(ws: Workspace, params: dict) -> Artifact:
     """Evaluate a workspace; ``params['json']`` (optional) gets a copy of the records."""
     params = dict(params)
@@ -197,12 +175,14 @@ def run(ws: Workspace, params: dict) -> Artifact:
     rels = [ws.get(*r.split("/")) for r in p["relight"]] or \
         [a for a in ws.versions("relight") if ws.state(a) == "current"]
     mesh = ws.latest_current("mesh")
-    if not rels and mesh is None:
-        raise LtraceError(f"nothing to evaluate in {ws.root}: no current relight or mesh artifact")
+    alone = None if rels else ws.latest_current("surface")     # no relight: the NeuS novel views alone
+    if not rels and mesh is None and alone is None:
+        raise LtraceError(f"nothing to evaluate in {ws.root}: no current relight, mesh or surface artifact")
     datasets = {_chain(ws, a)["dataset"].ref for a in rels}
     if len(datasets) > 1:
         raise LtraceError(f"the relight artifacts come from different datasets ({', '.join(sorted(datasets))})")
-    dataset = _chain(ws, rels[0])["dataset"] if rels else _chain(ws, mesh)["dataset"]  # type: ignore[arg-type]
+    first = rels[0] if rels else (alone or mesh)
+    dataset = _chain(ws, first)["dataset"]  # type: ignore[arg-type]
     ds = Dataset(dataset)
     lpips_net = None if p["lpips"] == "none" else p["lpips"]
     lpips_state = "not requested" if lpips_net is None else (load_lpips(lpips_net)[1] or "computed")
@@ -210,6 +190,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
     inputs: dict[str, Artifact] = {"dataset": dataset, **{f"relight_{a.version}": a for a in rels}}
     if mesh is not None:
         inputs["mesh"] = mesh
+    if alone is not None:
+        inputs["surface"] = alone
     with ws.open_run("eval", {**p, "relight": [a.ref for a in rels]}, inputs=inputs, force=force) as run:
         if run.cached is None:
             records: list[Record] = []
@@ -229,6 +211,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
                     records += _artifact_records(scene, label, "visibility", chain.get("visibility"), VISIBILITY_KEYS)
                 records += _time_records(scene, label, chain)
             surfaces = {c["surface"].ref: c["surface"] for c in map(lambda a: _chain(ws, a), rels) if "surface" in c}
+            if alone is not None:
+                surfaces[alone.ref] = alone
             for surf in surfaces.values():
                 label = "NeuS" if len(surfaces) == 1 else f"NeuS ({surf.version})"
                 neus = _neus_records(scene, label, surf, ds, lpips_net)
@@ -236,7 +220,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
             records += _artifact_records(scene, "Ours", "geometry", mesh, GEOMETRY_KEYS)
             out = run.dir
             tables.write_report(out, records, f"ltrace evaluation: {scene}", {"scene": scene, "methods": methods})
-            made = _plots(out, records)
+            (out / "plots").mkdir()
+            made = [f"plots/{name}" for name in plots.report_plots(out / "plots", records)]
             run.metrics.update({"scene": scene, "methods": methods, "records": len(records),
                                 "lpips": "computed" if lpips_state == "computed" else f"n/a: {lpips_state}",
                                 "tables": tables.table_order(records), "plots": made})

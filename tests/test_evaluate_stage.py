@@ -143,3 +143,15 @@ def test_evaluate_cli_prints_tables_and_writes_json(tmp_path):
     assert len(tables.read_json(tmp_path / "r.json")) > 10
     with pytest.raises(LtraceError, match="--json .* does not exist"):
         evaluate.run(ws, {"lpips": "none", "json": str(tmp_path / "no" / "r.json")})
+
+
+def test_evaluate_surface_alone_scores_the_neus_novel_views(tmp_path):
+    # a dataset fitted for novel views only (lego in make eval): no relight, no mesh
+    _scene(tmp_path / "scene")
+    ws = Workspace(tmp_path / "ws")
+    dataset = ingest.run(ws, {"path": str(tmp_path / "scene")})
+    surface = _surface_artifact(ws, dataset, 0.4)
+    art = evaluate.run(ws, {"lpips": "none"})
+    get = {(r.method, r.table, r.metric): r.value for r in tables.read_json(art.file("records.json"))}
+    assert get[("NeuS", "novel_view", "psnr")] == pytest.approx(20.0, abs=2e-3)      # -0.1 in sRGB
+    assert art.inputs["surface"]["ref"] == surface.ref and art.metrics["methods"] == {}

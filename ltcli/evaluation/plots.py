@@ -5,6 +5,8 @@
   and its points labelled.
 - ``curve_plot``: accuracy vs wall time curves, e.g. PSNR of one method as training goes on, or
   one per method across its knob settings.
+- ``report_plots``: the plots an evaluation's records support (relit PSNR Pareto vs chain time,
+  novel-view PSNR vs chain time).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ltcli.errors import LtraceError
+from ltcli.evaluation.records import Record
 from ltcli.io.images import atomic_path
 
 
@@ -92,3 +95,29 @@ def curve_plot(path: str | Path, curves: dict[str, tuple[Sequence[float], Sequen
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
+
+
+def report_plots(folder: str | Path, records: list[Record]) -> list[str]:
+    """Into ``folder`` (existing): ``pareto_relight.png`` (relit PSNR, aligned, vs the wall seconds
+    of the method's whole chain, ``time``/``total``; Pareto front) and ``psnr_vs_time.png``
+    (novel-view PSNR vs the same), each only when the records hold such points; returns the file
+    names written."""
+    folder = Path(folder)
+    made = []
+    total = {(r.scene, r.method): r.value for r in records if r.table == "time" and r.metric == "total"}
+    for table, name, ylabel in (("relight_aligned", "pareto_relight.png", "relit PSNR, aligned (dB)"),
+                                ("novel_view", "psnr_vs_time.png", "novel-view PSNR (dB)")):
+        pts = [(f"{r.method} ({r.scene})", total[(r.scene, r.method)], r.value) for r in records
+               if r.table == table and r.metric == "psnr" and r.value is not None and np.isfinite(r.value)
+               and (total.get((r.scene, r.method)) or 0) > 0]
+        if not pts:
+            continue
+        labels, secs, vals = zip(*pts)
+        if name.startswith("pareto"):
+            pareto_plot(folder / name, list(labels), list(secs), list(vals), ylabel,
+                        title="speed / accuracy: relighting")
+        else:
+            curve_plot(folder / name, {lab: ([s], [v]) for lab, s, v in pts}, ylabel,
+                       title="novel-view PSNR vs wall time of the chain")
+        made.append(name)
+    return made
