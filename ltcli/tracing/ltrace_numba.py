@@ -4,7 +4,10 @@ The hot loop is memory-latency bound (each step's 8 trilinear loads depend on th
 step), so every thread interleaves ``LANES`` independent rays and refills a lane as soon as its
 ray finishes (FEASIBILITY-KERNELS.md: 5.6 -> 9.7 M rays/s on this CPU). Arithmetic is float32
 with float32 constants, in the order of ``ltcli.sdf.grid.trilinear`` and
-``ltcli.tracing.ltrace_torch`` (decisions match the torch reference up to rounding ties).
+``ltcli.tracing.ltrace_torch``; the march kernel lets LLVM fuse multiply-adds (fastmath
+``contract`` only: no reassociation, NaN/inf semantics kept), ~10 % faster, so its f differs from
+the reference by about one ulp and decisions match the torch reference up to rounding ties
+(1 of 1.75 M shadow rays on blocks, 0 of 1.5 M on cow).
 CPU only: on CUDA the torch reference runs instead.
 """
 
@@ -103,7 +106,7 @@ def _setup(pts, nrm, dirs, fx, p, q, start, r2, box, adaptive, iters, cap, radiu
     return c, np.float32(t0), slack, budget
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath={"contract"})  # FMA contraction: ~10 % faster, f within ~1 ulp
 def _march_kernel(g, bound, scale, rm1, pts, nrm, dirs, fx, start, r2, box, adaptive, iters, cap, converge, eps,
                   offset, lip, relax, radius, omd, tail, status, steps):
     n_p, n_l = status.shape
