@@ -437,6 +437,10 @@ def bench_factorize_cmd(
     res: int = typer.Option(128, "--res", min=8, help="Image size, px."),
     spp: int = typer.Option(256, "--spp", help="Samples per pixel (a power of 4)."),
     iters: Optional[int] = typer.Option(None, "--iters", min=1, help="Oracle fit iterations (default: the fast preset's)."),
+    albedo_smooth: Optional[float] = typer.Option(None, "--albedo-smooth", min=0, help="Also fit the oracle with this "
+                                                  "albedo smoothness weight (an extra row; the paper's is 0.005)."),
+    jitter: Optional[float] = typer.Option(None, "--jitter", min=0, help="Point jitter std of that extra row (paper: 0.01)."),
+    threads: int = typer.Option(1, "--threads", min=1, help="torch CPU threads (1: no oversubscription on a shared CPU)."),
     oracle: bool = typer.Option(True, "--oracle/--no-oracle", help="Ceiling + fit on exact (Embree) visibility."),
     online: bool = typer.Option(True, "--online/--no-online", help="LT vs VI: the same factorization with visibility "
                                 "recomputed per batch by L-Tracing@20 (Numba, torch) and by volume integration."),
@@ -457,6 +461,9 @@ def bench_factorize_cmd(
     from ltcli.synth import ensure_builtin
     from ltcli.workspace import Workspace
 
+    import torch
+
+    torch.set_num_threads(threads)
     folder = ensure_builtin(scene, views=views, eval_views=eval_views, res=res, spp=spp, direct_only=True, olat=0,
                             oracle=True)
     ws = Workspace(out / f"{scene}-oracle")
@@ -466,13 +473,16 @@ def bench_factorize_cmd(
     if oracle:
         exact = visibility.run(ws, {"method": "mesh", "sdf": "gt-mesh", "views": "all"})
         ceil = shading_ceiling(Dataset(ds_art), exact.path)
-        art = factorize.run(ws, {"brdf": "lambert", "iters": iters, "from": exact.ref, "force": True})
         sections["oracle"] = [{"what": "ceiling: GT albedo + GT light + exact visibility, ltrace shading vs Mitsuba",
                                "rerender_psnr": ceil["psnr"], "worst view": ceil["psnr_min_view"],
-                               "radiance ratio": ceil["radiance_ratio"], "samples": ceil["samples"]},
-                              {"what": f"fit: lambert, {art.params['preset']} preset, {art.ref}",
-                               **{k: art.metrics[k] for k in keys if k in art.metrics},
-                               "s_per_iter": art.metrics["s_per_iter"], "wall_s": art.metrics["wall_s"]}]
+                               "radiance ratio": ceil["radiance_ratio"], "samples": ceil["samples"]}]
+        variants = [{}] + ([{"albedo_smooth": albedo_smooth, "jitter": jitter}] if albedo_smooth or jitter else [])
+        for extra in variants:      # cached when current: the quality, not the time, is the point here
+            art = factorize.run(ws, {"brdf": "lambert", "iters": iters, "from": exact.ref, **extra})
+            w = ", ".join(f"{k} {v}" for k, v in extra.items() if v is not None) or "paper weights"
+            sections["oracle"].append({"what": f"fit: lambert, {art.params['preset']} preset, {w}, {art.ref}",
+                                       **{k: art.metrics[k] for k in keys if k in art.metrics},
+                                       "s_per_iter": art.metrics["s_per_iter"], "wall_s": art.metrics["wall_s"]})
     if online:
         lt = visibility.run(ws, {"method": "ltrace", "sdf": "gt-mesh", "views": "all", "iters": 20})
         rows = []
@@ -487,10 +497,11 @@ def bench_factorize_cmd(
                          "cpu_s": time.process_time() - cpu0, **{k: m[k] for k in keys[:3] if k in m}})
         sections["LT vs VI"] = speed_ratio(rows)
     load = os.getloadavg()[0]
-    header = (f"# ltrace bench factorize: {scene} oracle, {views} train + {eval_views} val views, {res} px, {spp} spp, "
-              f"direct light\n\nworkspace {ws.root}; 1-min load average at the end {load:.1f} on {os.cpu_count()} "
-              f"cores; online runs: {online_iters} iterations x {online_rays} samples, visibility from the GT-mesh "
-              "grid SDF (L-Tracing@20: the stored maps' tracer), outputs scored with the stored maps")
+    header = (f"`ltrace bench factorize --scene {scene} --views {views} --eval-views {eval_views} --res {res} --spp {spp}`"
+              f" (oracle, direct light); workspace {ws.root}; 1-min load average at the end {load:.1f} on "
+              f"{os.cpu_count()} cores, torch threads {threads}; online runs: {online_iters} iterations x {online_rays} "
+              "samples, visibility from the GT-mesh grid SDF (L-Tracing@20: the stored maps' tracer), outputs "
+              "scored with the stored maps; s_per_iter / total_s are wall seconds, cpu_s process CPU seconds")
     files = write_results(out, sections, header)
     console = Console(width=200)
     for title, rows in sections.items():
