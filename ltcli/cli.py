@@ -751,13 +751,14 @@ def eval_chain_cmd(
     eval_views: Optional[int] = typer.Option(None, "--eval-views", min=1, help="Val and test views each [2]."),
     res: Optional[int] = typer.Option(None, "--res", min=8, help="Built-in image size, px [64]."),
     spp: Optional[int] = typer.Option(None, "--spp", min=1, help="Mitsuba samples per pixel, a power of 4 [16]."),
-    surface_iters: Optional[int] = typer.Option(None, "--surface-iters", min=1, help="NeuS steps, fast preset [600]."),
+    surface_iters: Optional[int] = typer.Option(None, "--surface-iters", min=1, help="NeuS steps, fast preset [400]."),
     mesh_res: Optional[int] = typer.Option(None, "--mesh-res", min=8, help="Marching-cubes resolution [96]."),
     grid_res: Optional[int] = typer.Option(None, "--grid-res", min=8, help="Saved SDF grid resolution [64]."),
     vis_every: Optional[int] = typer.Option(None, "--vis-every", min=1, help="Visibility (and so factorize) on "
                                             "every N-th train view [3]."),
     vis_downscale: Optional[int] = typer.Option(None, "--vis-downscale", min=1, help="Visibility at 1/N of the "
-                                                "train views' size, both methods [1]."),
+                                                "train views' size, both methods [2]."),
+    relight_res: Optional[int] = typer.Option(None, "--relight-res", min=8, help="Relight renders' longest side, px [32]."),
     lt_iters: Optional[int] = typer.Option(None, "--lt-iters", min=1, help="L-Tracing steps [20]."),
     factorize_iters: Optional[int] = typer.Option(None, "--factorize-iters", min=1, help="Factorize steps [300]."),
     probes: Optional[Path] = typer.Option(None, "--probes", help="Folder of test probes (default "
@@ -767,8 +768,10 @@ def eval_chain_cmd(
     no_lego: bool = typer.Option(False, "--no-lego", help="Skip the lego novel-view fit."),
     lego_downscale: Optional[int] = typer.Option(None, "--lego-downscale", min=1, help="Lego downscale [4: 100 px]."),
     lego_views: Optional[int] = typer.Option(None, "--lego-views", min=1, help="Lego train views [40]."),
-    lego_iters: Optional[int] = typer.Option(None, "--lego-iters", min=1, help="Lego NeuS steps [800]."),
+    lego_iters: Optional[int] = typer.Option(None, "--lego-iters", min=1, help="Lego NeuS steps [600]."),
     lpips: Optional[str] = typer.Option(None, "--lpips", help="alex, vgg or none [alex; n/a without local weights]."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch CPU threads [1: no oversubscription "
+                                          "on a shared CPU]."),
 ) -> None:
     """The evaluation chain (make eval): every built-in scene with L-Tracing and volume visibility side
     by side, lego novel views, and the paper's tables in one report folder."""
@@ -784,7 +787,7 @@ def eval_chain_cmd(
     given = {"views": views, "eval_views": eval_views, "res": res, "spp": spp, "surface_iters": surface_iters,
              "mesh_res": mesh_res, "grid_res": grid_res, "vis_every": vis_every, "vis_downscale": vis_downscale, "lt_iters": lt_iters,
              "factorize_iters": factorize_iters, "lego_downscale": lego_downscale, "lego_views": lego_views,
-             "lego_iters": lego_iters, "lpips": lpips,
+             "lego_iters": lego_iters, "lpips": lpips, "relight_res": relight_res, "threads": threads,
              "scenes": tuple(s.strip() for s in scenes.split(",")) if scenes else None,
              "probes": str(probes) if probes else None, "lego": None if no_lego else (str(lego) if lego else None)}
     size = dataclasses.replace(QUICK if quick else FULL, **{k: v for k, v in given.items() if v is not None})

@@ -57,7 +57,9 @@ class ChainSize:
     ``mesh_res``^3 (SDF grid ``grid_res``^3); visibility on every ``vis_every``-th train view (the
     factorization's samples) at 1/``vis_downscale`` resolution, L-Tracing at
     ``lt_iters`` steps; factorize ``factorize_iters`` steps; relight every probe of ``probes`` (a
-    folder of EXR/HDR lat-long probes) at the dataset size. Lego: ``lego`` (a NeRF-synthetic
+    folder of EXR/HDR lat-long probes) at ``relight_res`` px (the ground truth is block-averaged to
+    it; None: the dataset size). ``threads``: torch CPU threads (1 avoids oversubscription on a
+    shared CPU: a 60-step fit took 72 s with 1 thread and over 300 s with 2 at load 10). Lego: ``lego`` (a NeRF-synthetic
     folder, None to skip) at 1/``lego_downscale`` (400 px -> 100 px at 4), ``lego_views`` train
     views, ``lego_iters`` steps, ``lego_test_views`` test views scored."""
 
@@ -66,20 +68,22 @@ class ChainSize:
     eval_views: int = 2
     res: int = 64
     spp: int = 16
-    surface_iters: int = 600
+    surface_iters: int = 400
     mesh_res: int = 96
     grid_res: int = 64
     vis_every: int = 3
-    vis_downscale: int = 1
+    vis_downscale: int = 2
+    relight_res: int | None = 32
     lt_iters: int = 20
     factorize_iters: int = 300
     probes: str = ""
     lego: str | None = ""
     lego_downscale: int = 4
     lego_views: int = 40
-    lego_iters: int = 800
-    lego_test_views: int = 8
+    lego_iters: int = 600
+    lego_test_views: int = 4
     lpips: str = "alex"
+    threads: int = 1
 
     def resolved(self, data: Path) -> "ChainSize":
         """Empty ``probes`` / ``lego`` filled from the data root (``$LTRACE_DATA``)."""
@@ -103,7 +107,7 @@ class ChainSize:
 
 FULL = ChainSize()
 QUICK = ChainSize(scenes=("blocks",), views=8, eval_views=1, res=16, spp=4, surface_iters=10, mesh_res=24,
-                  grid_res=16, vis_every=4, vis_downscale=2, factorize_iters=10, lego_downscale=25, lego_views=4,
+                  grid_res=16, vis_every=4, vis_downscale=2, relight_res=8, factorize_iters=10, lego_downscale=25, lego_views=4,
                   lego_iters=10, lego_test_views=1, lpips="none")
 
 
@@ -167,7 +171,7 @@ class Chain:
             fac = self._call(scene, f"factorize-{branch}", "factorize", ws,
                              {"preset": "fast", "iters": z.factorize_iters, "from": vis.ref})
             relights[branch] = self._call(scene, f"relight-{branch}", "relight", ws,
-                                          {"probes": probes, "from": fac.ref})
+                                          {"probes": probes, "from": fac.ref, "res": z.relight_res})
         ev = self._call(scene, "evaluate", "evaluate", ws,
                         {"lpips": z.lpips, "relight": [r.ref for r in relights.values()]})
         return ev, relights
@@ -282,6 +286,7 @@ def run_chain(size: ChainSize, runs: Path, out: Path, stages: StageFns, command:
     size.validate()
     import torch
 
+    torch.set_num_threads(size.threads)
     t0, c0 = time.perf_counter(), time.process_time()
     started = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())
     load_start = "/".join(f"{x:.1f}" for x in os.getloadavg())
