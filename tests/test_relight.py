@@ -10,11 +10,12 @@ import torch
 from ltcli.errors import LtraceError
 from ltcli.io import exr
 from ltcli.lights import LightGrid, texel_directions
+from ltcli.paths import data_root
 from ltcli.relight import exposure
 from ltcli.relight.probe import olat_light, parse_texels, prepare_light, prepare_probe, resolve_probe
 from ltcli.relight.render import relight_points
 
-PROBES = Path("/work/shared/data/probes")
+PROBES = data_root() / "probes"
 
 
 def _sphere_normals(n: int = 4000) -> np.ndarray:
@@ -155,7 +156,7 @@ def test_resolve_probe_cwd_then_env_folders(tmp_path, monkeypatch):
 
 
 @pytest.mark.data
-@pytest.mark.skipif(not PROBES.exists(), reason="needs ../shared/data/probes")
+@pytest.mark.skipif(not PROBES.exists(), reason="needs $LTRACE_DATA/probes")
 def test_real_probe_by_bare_name_keeps_its_power_on_the_grid(monkeypatch, tmp_path):
     monkeypatch.setenv("LTRACE_PROBES", str(PROBES / "blender_studiolights"))
     path = resolve_probe("city.exr", cwd=tmp_path)
@@ -168,7 +169,7 @@ def test_real_probe_by_bare_name_keeps_its_power_on_the_grid(monkeypatch, tmp_pa
 
 
 @pytest.mark.data
-@pytest.mark.skipif(not PROBES.exists(), reason="needs ../shared/data/probes")
+@pytest.mark.skipif(not PROBES.exists(), reason="needs $LTRACE_DATA/probes")
 def test_real_dwab_probe_reports_its_clamped_negatives():
     from ltcli.io.images import read_linear
 
