@@ -263,6 +263,60 @@ def extract_mesh_cmd(
     typer.echo(line)
 
 
+# ---------------------------------------------------------------------------- bench geometry
+@bench_app.command("geometry")
+def bench_geometry_cmd(
+    scenes: str = typer.Option("blocks,thin,glossy,dtu", "--scenes", help="Comma-separated: blocks, thin, glossy (built-in, "
+                               "100 views at 128x128), dtu (DTU scan24 under <data>/multiview, no GT mesh)."),
+    preset: str = typer.Option("fast", "--preset", help="fit-surface preset."),
+    iters: Optional[int] = typer.Option(None, "--iters", min=1, help="fit-surface steps (default: the preset's)."),
+    resolution: int = typer.Option(256, "--resolution", min=16, help="Marching-cubes samples per axis."),
+    largest_component: bool = typer.Option(False, "--largest-component", help="Keep only the largest piece of each mesh."),
+    dtu_downscale: int = typer.Option(8, "--dtu-downscale", min=1, help="Ingest downscale of DTU (8: 200x150)."),
+    budget_min: float = typer.Option(10.0, "--budget-min", help="Target minutes of fit + mesh per scene (reported)."),
+    overrides: Optional[list[str]] = typer.Option(None, "--set", help="Stage parameter STAGE.KEY=VALUE for fit-surface or "
+                                                  "extract-mesh (VALUE read as JSON), as in `ltrace run`, e.g. --set "
+                                                  "'fit-surface.overrides={\"mask_weight\": 0.5}'."),
+    out: Path = typer.Option(Path("runs/bench/geometry"), "--out", help="Folder of the per-scene workspaces (kept: meshes, turntables)."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write one record per scene to this JSON file."),
+    data: Optional[Path] = typer.Option(None, "--data", help="Data root (default $LTRACE_DATA or ../shared/data)."),
+) -> None:
+    """Fit + mesh each scene (fresh runs) and score the mesh: Chamfer-L1 (% of the GT bounding diameter),
+    normal consistency, F-score at 1 %, test PSNR, wall and CPU seconds; DTU: time and turntable."""
+    import json
+
+    from rich.console import Console
+    from stages import extract_mesh, fit_surface, ingest
+
+    from ltcli.geometry_bench import SCENES, GeometryBenchConfig, bench_scene, results_table
+    from ltcli.paths import data_root
+    from ltcli.workspace import Workspace
+
+    names = [s.strip() for s in scenes.split(",") if s.strip()]
+    bad = [s for s in names if s not in SCENES]
+    if bad or not names:
+        raise LtraceError(f"--scenes: unknown {bad or scenes!r} (choose from {', '.join(SCENES)})")
+    sets = _parse_overrides(overrides or [])
+    if any(sets[k] for k in sets if k not in ("fit-surface", "extract-mesh")):
+        raise LtraceError("bench geometry: --set takes fit-surface.KEY=VALUE or extract-mesh.KEY=VALUE only")
+    cfg = GeometryBenchConfig(preset=preset, iters=iters, resolution=resolution, largest_component=largest_component,
+                              dtu_downscale=dtu_downscale, budget_s=60.0 * budget_min, fit_params=sets["fit-surface"],
+                              mesh_params=sets["extract-mesh"])
+    root = data or data_root()
+    records = []
+    for name in names:
+        typer.echo(f"bench geometry: {name}")
+        records.append(bench_scene(name, Workspace(out / name), root, cfg, ingest.run, fit_surface.run, extract_mesh.run))
+        if json_out is not None:
+            json_out.parent.mkdir(parents=True, exist_ok=True)
+            json_out.write_text(json.dumps(records, indent=1))
+    Console(width=160).print(results_table(records, cfg))
+    for r in records:
+        typer.echo(f"{r['scene']}: turntable {r['turntable']}")
+    typer.echo("wall s grows with other work on the machine (load = 1-min load average at the start of the fit); "
+               "CPU s = process CPU time, all threads; Chamfer ± its standard error")
+
+
 # ---------------------------------------------------------------------------- visibility
 @app.command("visibility")
 def visibility_cmd(

@@ -19,8 +19,8 @@ closest point of mesh M (a point on a triangle, not the nearest sample; see ``Su
 Statistical error: the metrics are Monte-Carlo means over n samples per side, so each comes
 with its standard error (``*_se``): std(d)/sqrt(n) for accuracy and completeness, their
 combination for Chamfer, sqrt(p(1-p)/n) for precision and recall and the first-order
-(delta-method) propagation for F. At the default n = 100,000 the Chamfer standard error is
-about 0.3 % of its value (std(d) ~ mean(d) on fitted meshes).
+(delta-method) propagation for F. At the default n = 50,000 the Chamfer standard error is
+about 0.2-0.5 % of its value (std(d) ~ 0.5-1 x mean(d) on fitted meshes).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 
 from ltcli.errors import LtraceError
 
-DEFAULT_SAMPLES = 100_000
+DEFAULT_SAMPLES = 50_000
 DEFAULT_THRESHOLD_FRACTION = 0.01
 INDEX_SAMPLES = 200_000
 CANDIDATES = 24
@@ -65,33 +65,37 @@ class MeshMetrics:
 
 
 @njit(cache=True)
-def _point_triangle_sq(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
-    """Squared distance from p to triangle abc (Ericson, Real-Time Collision Detection 5.1.5)."""
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = ab @ ap, ac @ ap
-    if d1 <= 0.0 and d2 <= 0.0:
-        q = a
-    else:
-        bp = p - b
-        d3, d4 = ab @ bp, ac @ bp
-        cp = p - c
-        d5, d6 = ab @ cp, ac @ cp
-        vc, vb, va = d1 * d4 - d3 * d2, d5 * d2 - d1 * d6, d3 * d6 - d5 * d4
-        if d3 >= 0.0 and d4 <= d3:
-            q = b
-        elif d6 >= 0.0 and d5 <= d6:
-            q = c
-        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-            q = a + d1 / (d1 - d3) * ab
-        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-            q = a + d2 / (d2 - d6) * ac
-        elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
-            q = b + (d4 - d3) / ((d4 - d3) + (d5 - d6)) * (c - b)
-        else:
-            den = 1.0 / (va + vb + vc)
-            q = a + ab * (vb * den) + ac * (vc * den)
-    e = p - q
-    return e @ e
+def _point_triangle_sq(p: np.ndarray, t: np.ndarray) -> float:
+    """Squared distance from p (3,) to the triangle t (3, 3) (Ericson, Real-Time Collision
+    Detection 5.1.5: the Voronoi region of p decides the closest feature), in scalars."""
+    ax, ay, az = t[0, 0], t[0, 1], t[0, 2]
+    abx, aby, abz = t[1, 0] - ax, t[1, 1] - ay, t[1, 2] - az
+    acx, acy, acz = t[2, 0] - ax, t[2, 1] - ay, t[2, 2] - az
+    apx, apy, apz = p[0] - ax, p[1] - ay, p[2] - az
+    d1, d2 = abx * apx + aby * apy + abz * apz, acx * apx + acy * apy + acz * apz
+    bpx, bpy, bpz = apx - abx, apy - aby, apz - abz
+    d3, d4 = abx * bpx + aby * bpy + abz * bpz, acx * bpx + acy * bpy + acz * bpz
+    cpx, cpy, cpz = apx - acx, apy - acy, apz - acz
+    d5, d6 = abx * cpx + aby * cpy + abz * cpz, acx * cpx + acy * cpy + acz * cpz
+    vc, vb, va = d1 * d4 - d3 * d2, d5 * d2 - d1 * d6, d3 * d6 - d5 * d4
+    if d1 <= 0.0 and d2 <= 0.0:                                   # vertex a
+        v, w = 0.0, 0.0
+    elif d3 >= 0.0 and d4 <= d3:                                  # vertex b
+        v, w = 1.0, 0.0
+    elif d6 >= 0.0 and d5 <= d6:                                  # vertex c
+        v, w = 0.0, 1.0
+    elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:                   # edge ab
+        v, w = d1 / (d1 - d3), 0.0
+    elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:                   # edge ac
+        v, w = 0.0, d2 / (d2 - d6)
+    elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:         # edge bc
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        v = 1.0 - w
+    else:                                                         # inside the face
+        den = 1.0 / (va + vb + vc)
+        v, w = vb * den, vc * den
+    ex, ey, ez = apx - v * abx - w * acx, apy - v * aby - w * acy, apz - v * abz - w * acz
+    return ex * ex + ey * ey + ez * ez
 
 
 @njit(parallel=True, cache=True)
@@ -105,7 +109,7 @@ def _nearest_candidate(points: np.ndarray, tris: np.ndarray, cand: np.ndarray) -
         dmin, fmin = np.inf, -1
         for j in range(k):
             f = cand[i, j]
-            d = _point_triangle_sq(points[i], tris[f, 0], tris[f, 1], tris[f, 2])
+            d = _point_triangle_sq(points[i], tris[f])
             if d < dmin:
                 dmin, fmin = d, f
         dist[i], best[i] = np.sqrt(dmin), fmin
