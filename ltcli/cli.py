@@ -280,11 +280,14 @@ def bench_geometry_cmd(
     out: Path = typer.Option(Path("runs/bench/geometry"), "--out", help="Folder of the per-scene workspaces (kept: meshes, turntables)."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Write one record per scene to this JSON file."),
     data: Optional[Path] = typer.Option(None, "--data", help="Data root (default $LTRACE_DATA or ../shared/data)."),
+    threads: int = typer.Option(1, "--threads", min=1, help="torch and Numba threads (1: fastest on a loaded 2-core machine)."),
 ) -> None:
     """Fit + mesh each scene (fresh runs) and score the mesh: Chamfer-L1 (% of the GT bounding diameter),
     normal consistency, F-score at 1 %, test PSNR, wall and CPU seconds; DTU: time and turntable."""
     import json
 
+    import numba
+    import torch
     from rich.console import Console
     from stages import extract_mesh, fit_surface, ingest
 
@@ -302,10 +305,12 @@ def bench_geometry_cmd(
     cfg = GeometryBenchConfig(preset=preset, iters=iters, resolution=resolution, largest_component=largest_component,
                               dtu_downscale=dtu_downscale, budget_s=60.0 * budget_min, fit_params=sets["fit-surface"],
                               mesh_params=sets["extract-mesh"])
+    torch.set_num_threads(threads)
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     root = data or data_root()
     records = []
     for name in names:
-        typer.echo(f"bench geometry: {name}")
+        typer.echo(f"bench geometry: {name} ({threads} threads)")
         records.append(bench_scene(name, Workspace(out / name), root, cfg, ingest.run, fit_surface.run, extract_mesh.run))
         if json_out is not None:
             json_out.parent.mkdir(parents=True, exist_ok=True)
