@@ -1,0 +1,31 @@
+"""bench geometry plumbing: scene sources and the table (the fits themselves run in `ltrace bench geometry`)."""
+
+import pytest
+from rich.console import Console
+
+from ltcli.errors import LtraceError
+from ltcli.geometry_bench import GeometryBenchConfig, results_table, scene_source
+
+
+def test_scene_sources(tmp_path):
+    assert scene_source("thin", tmp_path) == ("builtin:thin", {})
+    with pytest.raises(LtraceError, match="no DTU scan24 folder"):
+        scene_source("dtu", tmp_path)
+    (tmp_path / "multiview" / "dtu_scan24_neus").mkdir(parents=True)
+    assert scene_source("dtu", tmp_path)[0] == str(tmp_path / "multiview" / "dtu_scan24_neus")
+    with pytest.raises(LtraceError, match="unknown scene 'lego'"):
+        scene_source("lego", tmp_path)
+
+
+def test_table_rows_with_and_without_ground_truth():
+    base = {"views_train": 100, "size": "128x128", "iters": 400, "fit_wall_s": 300.0, "fit_cpu_s": 250.0,
+            "mesh_wall_s": 20.0, "mesh_cpu_s": 15.0, "test_psnr": 21.5, "load_avg_start": 3.0}
+    rows = [{**base, "scene": "blocks", "chamfer_l1_pct": 0.812, "chamfer_l1_pct_se": 0.004,
+             "normal_consistency": 0.9312, "fscore": 0.71},
+            {**base, "scene": "dtu", "chamfer_l1_pct": None, "chamfer_l1_pct_se": None,
+             "normal_consistency": None, "fscore": None}]
+    console = Console(width=200, record=True)
+    console.print(results_table(rows, GeometryBenchConfig()))
+    text = console.export_text()
+    assert "0.812±0.004" in text and "0.9312" in text
+    assert [line for line in text.splitlines() if "dtu" in line][0].count("n/a") == 3
