@@ -25,7 +25,7 @@ from ltcli.errors import LtraceError
 from ltcli.io import exr
 from ltcli.io.images import write_png
 from ltcli.metrics.image import image_metrics
-from ltcli.neus.bounds import visual_hull_aabb
+from ltcli.neus.bounds import hull_occupancy_prior, visual_hull_aabb
 from ltcli.neus.config import PRESETS, TrainConfig, preset
 from ltcli.neus.trainer import CHECKPOINT, Trainer
 from ltcli.neus.views import RayBank, ViewRays, render_view
@@ -155,8 +155,12 @@ def run(ws: Workspace, params: dict) -> Artifact:
         state_dir = _resume_dir(ws, p, dataset)
         if not resume and state_dir.exists():
             shutil.rmtree(state_dir)
+        prior = None
+        if cfg.render.occupancy_res > 0:
+            prior = torch.from_numpy(hull_occupancy_prior([v.camera for v in train_v], [v.alpha.numpy() for v in train],
+                                                          cfg.field.aabb, cfg.render.occupancy_res))
         trainer = Trainer(cfg, RayBank.from_views(train), val, torch.from_numpy(bg), state_dir,
-                          device=device, progress=progress)
+                          device=device, progress=progress, occupancy_prior=prior)
         if resume and (state_dir / CHECKPOINT).exists():
             trainer.load_checkpoint(state_dir / CHECKPOINT)
         del train

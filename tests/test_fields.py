@@ -150,3 +150,26 @@ def test_field_config_round_trip_and_errors():
         build_field(FieldConfig(kind="grid", aabb=((0, 0, 0), (1, -1, 1))))
     with pytest.raises(LtraceError, match="unknown field config keys"):
         FieldConfig.from_dict({"kind": "grid", "bogus": 1})
+
+
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_trilinear_table_gradient_of_value_and_spatial_gradient_passes_gradcheck(backend):
+    g = torch.Generator().manual_seed(3)
+    table = torch.randn(4 ** 3, 2, dtype=torch.float64, generator=g, requires_grad=True)
+    u = torch.cat([torch.rand(30, 3, dtype=torch.float64, generator=g), torch.tensor([[1.2, 0.5, -0.1]],
+                                                                                     dtype=torch.float64)])
+    wv, wg = torch.randn(31, 2, dtype=torch.float64, generator=g), torch.randn(31, 2, 3, dtype=torch.float64, generator=g)
+
+    def loss(t):
+        val, grad = trilerp(t, 4, u, with_grad=True, backend=backend)
+        return (val * wv).sum() + (grad * wg).sum() + grad.square().sum()
+
+    assert torch.autograd.gradcheck(loss, (table,))
+
+
+def test_trilinear_numba_and_torch_backends_agree():
+    g = torch.Generator().manual_seed(4)
+    table = torch.randn(9 ** 3, 3, dtype=torch.float64, generator=g)
+    u = torch.rand(300, 3, dtype=torch.float64, generator=g) * 1.2 - 0.1
+    a, b = trilerp(table, 9, u, with_grad=True, backend="torch"), trilerp(table, 9, u, with_grad=True, backend="numba")
+    assert torch.allclose(a[0], b[0], atol=1e-12) and torch.allclose(a[1], b[1], atol=1e-10)

@@ -13,8 +13,9 @@ from ltcli.errors import LtraceError
 from ltcli.fields import FieldConfig, SurfaceField
 from ltcli.neus.config import TrainConfig, preset
 from ltcli.neus.hitpoints import render_hits
+from ltcli.neus.occupancy import OccupancyGrid
 from ltcli.neus.renderer import RenderConfig, render_rays
-from ltcli.neus.sampling import near_far_sphere, sample_pdf
+from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
 from ltcli.neus.schedule import cos_anneal_ratio, lr_factor
 from ltcli.neus.trainer import Trainer
 from ltcli.neus.views import RayBank
@@ -98,6 +99,54 @@ def test_render_rays_on_the_exact_sphere_gives_analytic_opacity_depth_and_backgr
     n_true = torch.nn.functional.normalize(o[hit] + t[hit, None] * d[hit], dim=-1)
     assert torch.allclose(out["normal"][hit], n_true, atol=1e-2)
     assert float(out["eikonal"]) == pytest.approx(0.0, abs=1e-10)
+
+
+def test_near_far_box_is_the_slab_intersection():
+    lo, hi = torch.tensor([-1.0, -0.5, -0.25]), torch.tensor([1.0, 0.5, 0.25])
+    o = torch.tensor([[-3.0, 0.0, 0.0], [0.0, 0.0, 0.0], [-3.0, 0.6, 0.0], [-3.0, -3.0, 0.0]])
+    d = torch.nn.functional.normalize(torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]]), dim=-1)
+    near, far = near_far_box(o, d, lo, hi)
+    assert torch.allclose(near[:2], torch.tensor([2.0, 0.0])) and torch.allclose(far[:2], torch.tensor([4.0, 0.5]))
+    assert far[2] <= near[2]                                                          # passes above the box
+    s2 = math.sqrt(2.0)
+    assert near[3] == pytest.approx(2.5 * s2) and far[3] == pytest.approx(3.5 * s2)   # enters at y = -0.5, leaves at 0.5
+
+
+def test_occupancy_grid_keeps_exactly_the_cells_near_the_surface():
+    occ = OccupancyGrid(torch.tensor([[-0.8] * 3, [0.8] * 3]), 16)
+    frac = occ.update(ExactSphere(), 1000.0)
+    r = occ.centers().norm(dim=-1)
+    half_diag = 0.5 * math.sqrt(3) * 1.6 / 16
+    assert bool((r[occ.occ] - 0.5).abs().le(1.5 * half_diag + 4e-3).all())           # nothing far from it
+    assert bool(occ.occ[(r - 0.5).abs() <= half_diag].all())                          # every cell it crosses
+    assert 0.05 < frac < 0.5
+    assert occ.lookup(torch.tensor([[0.5, 0.0, 0.0], [0.0, 0.0, 0.0], [0.9, 0.0, 0.0]])).tolist() == [True, False, False]
+    prior = torch.zeros(16 ** 3, dtype=torch.bool)
+    carved = OccupancyGrid(occ.aabb, 16, prior)
+    carved.update(ExactSphere(), 1000.0)
+    assert not bool(carved.occ.any())                                                # the prior bounds it
+
+
+def test_marched_rendering_on_the_exact_sphere_gives_analytic_opacity_depth_and_background():
+    field = ExactSphere()
+    o, d = _rays()
+    bg = torch.tensor([1.0, 1.0, 1.0])
+    occ = OccupancyGrid(torch.tensor([[-0.8] * 3, [0.8] * 3]), 16)
+    occ.update(field, 1000.0)
+    cfg = RenderConfig(occupancy_res=16, march_samples=512)
+    out = render_rays(field, torch.tensor(1000.0), o, d, bg, cfg, occupancy=occ)
+    t = _analytic_depth(o, d)
+    hit = torch.isfinite(t)
+    assert torch.allclose(out["weight_sum"][hit], torch.ones(2), atol=1e-3)
+    assert bool((out["weight_sum"][~hit] == 0).all()) and torch.equal(out["color"][~hit], bg.expand(2, 3))
+    assert torch.allclose(out["depth"][hit], t[hit], atol=5e-3)
+    assert torch.allclose(out["color"][hit], field.c.expand(2, 3), atol=1e-3)
+    n_true = torch.nn.functional.normalize(o[hit] + t[hit, None] * d[hit], dim=-1)
+    assert torch.allclose(out["normal"][hit], n_true, atol=1e-2)
+    # skipping the samples behind the first surface changes nothing visible
+    full = render_rays(field, torch.tensor(1000.0), o, d, bg, RenderConfig(occupancy_res=16, march_samples=512,
+                                                                             min_transmittance=0.0), occupancy=occ)
+    assert torch.allclose(full["color"], out["color"], atol=1e-3)
 
 
 def test_sphere_traced_hits_are_the_analytic_intersections():

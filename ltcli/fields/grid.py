@@ -99,8 +99,9 @@ class GridField(SurfaceField):
         return torch.sigmoid(self.decoder(h))
 
     # --------------------------------------------------------------- regularization
-    def smoothness(self) -> torch.Tensor:
-        """Mean squared forward difference of the active SDF levels, in distance units per voxel.
+    def smoothness(self, generator: torch.Generator | None = None, n_cells: int = 1 << 15) -> torch.Tensor:
+        """Mean squared forward difference of the active SDF levels, in distance units per voxel,
+        estimated on ``n_cells`` random nodes per level (the whole level when it has fewer).
 
         A total-variation-like prior on the grids: keeps cells no ray constrains from going
         noisy. Each level's differences are scaled by its resolution (so the penalty reads as a
@@ -108,7 +109,13 @@ class GridField(SurfaceField):
         total = self.sdf_levels[0].new_zeros(())
         for level in range(int(self.n_active)):
             res = self.sdf_resolutions[level]
-            g = self.sdf_levels[level].view(res, res, res)
-            d = [(g[1:] - g[:-1]), (g[:, 1:] - g[:, :-1]), (g[:, :, 1:] - g[:, :, :-1])]
+            table = self.sdf_levels[level][:, 0]
+            if (res - 1) ** 3 <= n_cells:
+                i = torch.arange(res ** 3, device=table.device).view(res, res, res)[:-1, :-1, :-1].reshape(-1)
+            else:
+                ijk = torch.randint(res - 1, (n_cells, 3), generator=generator, device=table.device)
+                i = (ijk[:, 0] * res + ijk[:, 1]) * res + ijk[:, 2]
+            v = table[i]
+            d = [table[i + step] - v for step in (res * res, res, 1)]
             total = total + sum((di * (res - 1)).square().mean() for di in d)
         return total

@@ -1,49 +1,110 @@
 """Trilinear interpolation in a dense grid, with its analytic spatial gradient.
 
 The grid is a flat table (R^3, C) indexed ``(ix * R + iy) * R + iz`` over node positions
-``u = i / (R - 1)`` of the unit cube. The value is gathered with ``index_select`` (its backward
-is an index-add into the table), and the gradient of the interpolant w.r.t. ``u`` is a closed
-form of the same 8 corner values, so it is differentiable w.r.t. the table with first-order
-autograd only (no double backward, unlike ``grid_sample``).
+``u = i / (R - 1)`` of the unit cube. Value and spatial gradient are both linear in the 8
+corner values, ``val = sum_k w_k T[i_k]`` and ``grad = sum_k dw_k T[i_k]``, so one custom
+autograd function returns both and its backward is a single index-add of
+``w_k * dL/dval + dw_k . dL/dgrad`` into the table: the eikonal loss and normal-dependent
+terms train the table with first-order autograd only (no double backward, unlike
+``grid_sample``), and the autograd graph holds one node per lookup instead of dozens.
+Query points get no gradient (they are samples on rays, not parameters).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
+
+_BITS = torch.tensor([[dx, dy, dz] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)])   # (8, 3)
 
 
 def corner_offsets(res: int, device: torch.device) -> torch.Tensor:
     """Flat-index offsets (8,) of the cell corners, ordered (dx, dy, dz) in binary 000..111."""
-    d = torch.tensor([[dx, dy, dz] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)], device=device)
+    d = _BITS.to(device)
     return (d[:, 0] * res + d[:, 1]) * res + d[:, 2]
 
 
-def trilerp(table: torch.Tensor, res: int, u: torch.Tensor, *, with_grad: bool
+def corner_weights(res: int, u: torch.Tensor, with_grad: bool
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Corner flat indices (N, 8), weights (N, 8) and d weights / d u (N, 8, 3) (or None) of
+    the points ``u`` (N, 3) in the unit cube (clamped; zero derivative along a clamped axis)."""
+    u = u.detach()
+    p = u.clamp(0.0, 1.0) * (res - 1)
+    i0 = p.floor().clamp(max=res - 2)
+    f = p - i0
+    i0 = i0.long()
+    idx = ((i0[:, 0] * res + i0[:, 1]) * res + i0[:, 2])[:, None] + corner_offsets(res, u.device)[None, :]
+    bits = _BITS.to(u.device, u.dtype)                                       # (8, 3)
+    per_axis = torch.where(bits[None].bool(), f[:, None, :], 1.0 - f[:, None, :])   # (N, 8, 3)
+    w = per_axis.prod(-1)
+    if not with_grad:
+        return idx, w, None
+    sign = (2.0 * bits - 1.0)[None]                                          # d per_axis / d f
+    inside = ((u >= 0.0) & (u <= 1.0)).to(u.dtype) * (res - 1)                # (N, 3)
+    a0, a1, a2 = per_axis.unbind(-1)
+    dw = torch.stack([a1 * a2, a0 * a2, a0 * a1], -1) * sign * inside[:, None, :]
+    return idx, w, dw
+
+
+class _Trilerp(torch.autograd.Function):
+    """(table (M, C), idx (N, 8), w (N, 8), dw (N, 8, 3) or None) -> (val (N, C), grad (N, C, 3))."""
+
+    @staticmethod
+    def forward(ctx, table, idx, w, dw):                                      # noqa: D102
+        corners = table.index_select(0, idx.reshape(-1)).view(idx.shape[0], 8, table.shape[1])
+        val = torch.bmm(w[:, None, :], corners)[:, 0]                         # (N, C)
+        grad = torch.bmm(corners.transpose(1, 2), dw) if dw is not None else None   # (N, C, 3)
+        ctx.save_for_backward(idx, w, dw)
+        ctx.table_shape = table.shape
+        return val, grad
+
+    @staticmethod
+    def backward(ctx, g_val, g_grad):                                         # noqa: D102
+        idx, w, dw = ctx.saved_tensors
+        coef = w[:, :, None] * g_val[:, None, :]                              # (N, 8, C)
+        if g_grad is not None and dw is not None:
+            coef = coef + torch.bmm(dw, g_grad.transpose(1, 2))               # (N, 8, 3) x (N, 3, C)
+        d_table = torch.zeros(ctx.table_shape, dtype=coef.dtype, device=coef.device)
+        d_table.index_add_(0, idx.reshape(-1), coef.reshape(-1, ctx.table_shape[1]))
+        return d_table, None, None, None
+
+
+class _TrilerpNumba(torch.autograd.Function):
+    """CPU path of :class:`_Trilerp` through the Numba kernels (same outputs and backward)."""
+
+    @staticmethod
+    def forward(ctx, table, res, u, with_grad):                              # noqa: D102
+        from ltcli.fields.trilinear_numba import trilerp_forward
+        u = u.detach().to(table.dtype).contiguous()
+        val, grad = trilerp_forward(table.detach().numpy(), res, u.numpy(), with_grad)
+        ctx.save_for_backward(u)
+        ctx.res, ctx.with_grad, ctx.table_shape = res, with_grad, table.shape
+        return torch.from_numpy(val), (torch.from_numpy(grad) if with_grad else None)
+
+    @staticmethod
+    def backward(ctx, g_val, g_grad):                                         # noqa: D102
+        from ltcli.fields.trilinear_numba import trilerp_backward
+        (u,) = ctx.saved_tensors
+        d_table = torch.zeros(ctx.table_shape, dtype=u.dtype)
+        g_val = torch.zeros(u.shape[0], ctx.table_shape[1], dtype=u.dtype) if g_val is None else g_val
+        use_grad = ctx.with_grad and g_grad is not None
+        gg = g_grad.contiguous().numpy() if use_grad else np.zeros((1, 1, 3), dtype=d_table.numpy().dtype)
+        trilerp_backward(d_table.numpy(), ctx.res, u.numpy(), g_val.contiguous().numpy(), gg, use_grad)
+        return d_table, None, None, None
+
+
+def trilerp(table: torch.Tensor, res: int, u: torch.Tensor, *, with_grad: bool, backend: str = "auto"
             ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Interpolate ``table`` (R^3, C) at ``u`` (N, 3) in the unit cube (clamped).
 
     Returns (values (N, C), d values / d u (N, C, 3) or None). Outside the cube the value is the
-    clamped one and the gradient along a clamped axis is 0.
-    """
-    inside = (u >= 0.0) & (u <= 1.0)
-    p = u.clamp(0.0, 1.0) * (res - 1)
-    i0 = p.detach().floor().clamp(max=res - 2)
-    f = p - i0
-    i0 = i0.long()
-    base = (i0[:, 0] * res + i0[:, 1]) * res + i0[:, 2]
-    idx = base[:, None] + corner_offsets(res, u.device)[None, :]
-    v = table.index_select(0, idx.reshape(-1)).view(-1, 2, 2, 2, table.shape[1])   # [N, dx, dy, dz, C]
-    fx, fy, fz = (f[:, k, None] for k in range(3))
-    vz = v[:, :, :, 0] * (1 - fz[:, None, None]) + v[:, :, :, 1] * fz[:, None, None]   # (N,2,2,C)
-    vy = vz[:, :, 0] * (1 - fy[:, None]) + vz[:, :, 1] * fy[:, None]                    # (N,2,C)
-    val = vy[:, 0] * (1 - fx) + vy[:, 1] * fx
-    if not with_grad:
-        return val, None
-    g_x = vy[:, 1] - vy[:, 0]
-    dy = vz[:, :, 1] - vz[:, :, 0]                                                      # (N,2,C)
-    g_y = dy[:, 0] * (1 - fx) + dy[:, 1] * fx
-    dz = v[:, :, :, 1] - v[:, :, :, 0]                                                  # (N,2,2,C)
-    dzy = dz[:, :, 0] * (1 - fy[:, None]) + dz[:, :, 1] * fy[:, None]
-    g_z = dzy[:, 0] * (1 - fx) + dzy[:, 1] * fx
-    grad = torch.stack([g_x, g_y, g_z], dim=-1) * (res - 1) * inside[:, None, :].to(val.dtype)
+    clamped one and the gradient along a clamped axis is 0. Differentiable w.r.t. ``table``.
+    ``backend``: "numba" (CPU kernels, ~10x faster), "torch" (any device), "auto" (numba for
+    contiguous CPU float tables)."""
+    if backend == "auto":
+        backend = "numba" if table.device.type == "cpu" and table.is_contiguous() else "torch"
+    if backend == "numba":
+        return _TrilerpNumba.apply(table, int(res), u, bool(with_grad))
+    idx, w, dw = corner_weights(res, u, with_grad)
+    val, grad = _Trilerp.apply(table, idx, w.to(table.dtype), None if dw is None else dw.to(table.dtype))
     return val, grad

@@ -3,19 +3,16 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.ndimage import binary_dilation
 
 from ltcli.cameras import Camera
 
 
-def visual_hull_aabb(cameras: list[Camera], alphas: list[np.ndarray], *, res: int = 64, radius: float = 1.0,
-                     margin: float = 0.08, threshold: float = 0.05) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """Axis-aligned box (min (3,), max (3,)) around the points of the cube [-radius, radius]^3
-    (res^3 cell centres) that every camera seeing them sees inside its mask (alpha > threshold),
-    grown by ``margin`` (world units) and clipped to the cube. Masks that are all 1 carve nothing;
-    when nothing survives (inconsistent masks) the whole cube is returned."""
-    t = (np.arange(res) + 0.5) / res * 2 * radius - radius
-    pts = np.stack(np.meshgrid(t, t, t, indexing="ij"), -1).reshape(-1, 3)
-    keep = np.linalg.norm(pts, axis=1) <= radius
+def visual_hull_mask(cameras: list[Camera], alphas: list[np.ndarray], pts: np.ndarray, *,
+                     threshold: float = 0.05) -> np.ndarray:
+    """(N,) bool: the points (N, 3) that every camera seeing them sees inside its mask
+    (alpha > threshold). Masks that are all 1 carve nothing."""
+    keep = np.ones(len(pts), bool)
     for cam, a in zip(cameras, alphas):
         uv, z = cam.project(pts)
         with np.errstate(invalid="ignore"):
@@ -24,6 +21,18 @@ def visual_hull_aabb(cameras: list[Camera], alphas: list[np.ndarray], *, res: in
         inside = np.zeros(len(pts), bool)
         inside[seen] = a[row[seen], col[seen]] > threshold
         keep &= inside | ~seen
+    return keep
+
+
+def visual_hull_aabb(cameras: list[Camera], alphas: list[np.ndarray], *, res: int = 64, radius: float = 1.0,
+                     margin: float = 0.08, threshold: float = 0.05) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Axis-aligned box (min (3,), max (3,)) around the points of the cube [-radius, radius]^3
+    (res^3 cell centres) inside the unit-radius ball and the visual hull
+    (:func:`visual_hull_mask`), grown by ``margin`` (world units) and clipped to the cube. When
+    nothing survives (inconsistent masks) the whole cube is returned."""
+    t = (np.arange(res) + 0.5) / res * 2 * radius - radius
+    pts = np.stack(np.meshgrid(t, t, t, indexing="ij"), -1).reshape(-1, 3)
+    keep = (np.linalg.norm(pts, axis=1) <= radius) & visual_hull_mask(cameras, alphas, pts, threshold=threshold)
     full = ((-radius,) * 3, (radius,) * 3)
     if not keep.any():
         return full
@@ -31,3 +40,17 @@ def visual_hull_aabb(cameras: list[Camera], alphas: list[np.ndarray], *, res: in
     lo = np.maximum(pts[keep].min(0) - cell / 2 - margin, -radius)
     hi = np.minimum(pts[keep].max(0) + cell / 2 + margin, radius)
     return tuple(float(v) for v in lo), tuple(float(v) for v in hi)
+
+
+def hull_occupancy_prior(cameras: list[Camera], alphas: list[np.ndarray], aabb, res: int, *,
+                         dilate: int = 1, threshold: float = 0.05) -> np.ndarray:
+    """(res^3,) bool over the box ``aabb`` ((min, max) corners), flat index
+    ``(ix * R + iy) * R + iz``: cells whose centre or a neighbour within ``dilate`` cells lies in
+    the visual hull (dilated so that cells the surface only grazes are kept)."""
+    lo, hi = np.asarray(aabb[0], np.float64), np.asarray(aabb[1], np.float64)
+    t = (np.arange(res) + 0.5) / res
+    g = np.stack(np.meshgrid(t, t, t, indexing="ij"), -1).reshape(-1, 3)
+    m = visual_hull_mask(cameras, alphas, lo + g * (hi - lo), threshold=threshold).reshape(res, res, res)
+    if dilate > 0:
+        m = binary_dilation(m, structure=np.ones((3, 3, 3), bool), iterations=dilate)
+    return m.reshape(-1)

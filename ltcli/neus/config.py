@@ -36,6 +36,9 @@ class TrainConfig:
     mask_weight: float = 0.1
     smooth_weight: float = 0.0                # grid smoothness prior (grid fields only)
     color_loss_on: str = "all"                # "all" pixels (composited on the background) | "mask"
+    loss_space: str = "linear"                # color loss on "linear" radiance or "srgb"-encoded (as scored)
+    occ_every: int = 16                       # occupancy grid (render.occupancy_res > 0): refresh period
+    occ_warmup: float = 0.1                   # ... SDF-based culling from this fraction of iters (hull only before)
     seed: int = 0
     val_every: int = 500
     val_max_side: int = 100                   # validation renders are downscaled to this side
@@ -65,10 +68,11 @@ def preset(name: str) -> TrainConfig:
     """``fast``: dense-grid field for CPUs; ``paper``: supplementary §3 (8x256 MLP, 1024 rays,
     150k iterations, 5e-4 -> 5e-5, 64 + 64 samples)."""
     if name == "fast":
-        return TrainConfig(preset="fast", iters=3000, batch_rays=512, lr=5e-3, lr_grid=2e-2, warmup_frac=0.02,
+        return TrainConfig(preset="fast", iters=3000, batch_rays=2048, lr=5e-3, lr_grid=2e-2, warmup_frac=0.02,
                            anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048, smooth_weight=1e-3,
-                           ckpt_every=100, field=FieldConfig(kind="grid"),
-                           render=RenderConfig(n_samples=48, n_importance=48, up_sample_steps=3))
+                           loss_space="srgb", ckpt_every=100, field=FieldConfig(kind="grid"),
+                           render=RenderConfig(n_samples=48, n_importance=48, up_sample_steps=3, occupancy_res=64,
+                                               march_samples=512))
     if name == "paper":
         return TrainConfig(preset="paper", iters=150_000, batch_rays=1024, lr=5e-4, lr_grid=5e-4, lr_sdf=5e-4,
                            field=FieldConfig(kind="mlp"), render=RenderConfig(64, 64, 4), val_every=5000,

@@ -6,15 +6,19 @@ import torch
 from torch import nn
 
 from ltcli.fields.base import SurfaceField
+from ltcli.neus.occupancy import OccupancyGrid
 
 
 class NeuSModel(nn.Module):
-    """``field`` plus ``variance`` with ``s = exp(10 * variance)`` (NeuS' SingleVarianceNetwork)."""
+    """``field`` plus ``variance`` with ``s = exp(10 * variance)`` (NeuS' SingleVarianceNetwork),
+    and optionally the ``occupancy`` grid the marching sampler skips empty space with (its
+    state is part of the model's, so checkpoints carry it)."""
 
-    def __init__(self, field: SurfaceField, init_variance: float = 0.3) -> None:
+    def __init__(self, field: SurfaceField, init_variance: float = 0.3, occupancy: OccupancyGrid | None = None) -> None:
         super().__init__()
         self.field = field
         self.variance = nn.Parameter(torch.tensor(float(init_variance)))
+        self.occupancy = occupancy
 
     def inv_s(self) -> torch.Tensor:
         """Scalar sharpness s (1/length units), clipped to [1e-6, 1e6]."""

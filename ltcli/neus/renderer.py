@@ -14,18 +14,25 @@ from dataclasses import dataclass
 import torch
 
 from ltcli.fields.base import SurfaceField
-from ltcli.neus.sampling import near_far_sphere, sample_pdf, stratified_depths
+from ltcli.neus.occupancy import OccupancyGrid
+from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf, stratified_depths
 
 
 @dataclass
 class RenderConfig:
-    """Samples per ray: ``n_samples`` uniform + ``n_importance`` in ``up_sample_steps`` rounds."""
+    """Samples per ray: ``n_samples`` uniform + ``n_importance`` in ``up_sample_steps`` rounds
+    (hierarchical NeuS sampler), or, when the model has an occupancy grid, ``march_samples``
+    uniform steps over the box diagonal kept only in occupied cells and, with
+    ``min_transmittance`` > 0, only where a no-gradient pass finds light still arriving."""
 
     n_samples: int = 64
     n_importance: int = 64
     up_sample_steps: int = 4
     bound_radius: float = 1.0
     base_inv_s: float = 64.0          # up-sampling sharpness of round i: base_inv_s * 2**i (NeuS)
+    occupancy_res: int = 0            # > 0: occupancy grid of this many cells per axis, marching sampler
+    march_samples: int = 512          # occupancy marching: step = box diagonal / march_samples
+    min_transmittance: float = 1e-3   # occupancy marching: samples behind this transmittance are skipped
 
 
 def _section_alpha(prev_sdf: torch.Tensor, next_sdf: torch.Tensor, inv_s: torch.Tensor | float) -> torch.Tensor:
@@ -69,15 +76,37 @@ def merge_depths(z: torch.Tensor, sdf: torch.Tensor, z_new: torch.Tensor, sdf_ne
     return z_all, sdf_all
 
 
+def _neus_alpha(sdf: torch.Tensor, grad: torch.Tensor, dirs: torch.Tensor, dists: torch.Tensor,
+                inv_s: torch.Tensor, cos_anneal_ratio: float) -> torch.Tensor:
+    """Opacity (N,) of sections of length ``dists`` (N,) centred at samples with SDF (N,),
+    gradient (N, 3), ray directions (N, 3); with NeuS' cosine annealing, from a "half-cos"
+    (rays pass through the surface) at ratio 0 to the true slope at ratio 1."""
+    true_cos = (dirs * grad).sum(-1)
+    iter_cos = -(torch.relu(-true_cos * 0.5 + 0.5) * (1.0 - cos_anneal_ratio) + torch.relu(-true_cos) * cos_anneal_ratio)
+    half = iter_cos * dists * 0.5
+    return _section_alpha(sdf - half, sdf + half, inv_s)
+
+
+def _eikonal(grad: torch.Tensor, relax: torch.Tensor) -> torch.Tensor:
+    """Mean (|grad| - 1)^2 over the samples where ``relax`` (N,) is 1."""
+    return ((grad.norm(dim=-1) - 1.0).square() * relax).sum() / (relax.sum() + 1e-5)
+
+
 def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor, dirs: torch.Tensor,
                 background: torch.Tensor, cfg: RenderConfig, *, cos_anneal_ratio: float = 1.0,
                 perturb: bool = False, generator: torch.Generator | None = None,
-                create_graph: bool = False) -> dict[str, torch.Tensor]:
+                create_graph: bool = False, occupancy: OccupancyGrid | None = None) -> dict[str, torch.Tensor]:
     """Render R rays (origins (R, 3), unit dirs (R, 3), world frame).
 
     Returns ``color`` (R, 3) linear, ``weight_sum`` (R,) opacity, ``depth`` (R,) expected depth
     along the ray, ``normal`` (R, 3) weighted unit normal, ``eikonal`` () mean (|grad f| - 1)^2
-    over samples inside 1.2 x the bounding sphere, ``weights`` (R, S), ``z`` (R, S)."""
+    over the shaded samples (hierarchical sampler: those inside 1.2 x the bounding sphere).
+    With ``occupancy`` the samples are marched through its occupied cells
+    (:func:`render_rays_marched`), otherwise NeuS' hierarchical sampler is used."""
+    if occupancy is not None:
+        return render_rays_marched(field, inv_s, origins, dirs, background, cfg, occupancy,
+                                   cos_anneal_ratio=cos_anneal_ratio, perturb=perturb, generator=generator,
+                                   create_graph=create_graph)
     near, far = near_far_sphere(origins, dirs, cfg.bound_radius)
     n_r = origins.shape[0]
     z = stratified_depths(near, far, cfg.n_samples, perturb=perturb, generator=generator)
@@ -100,24 +129,67 @@ def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor,
     dirs_s = dirs[:, None, :].expand(-1, n_s, -1).reshape(-1, 3)
     sdf, grad, feat = field.sdf_gradient(flat, create_graph=create_graph)
     rgb = field.radiance(flat, grad, dirs_s, feat).reshape(n_r, n_s, 3)
-    true_cos = (dirs_s * grad).sum(-1)
-    # cosine annealing (NeuS): from a "half-cos" (allows rays through the surface) to true_cos
-    iter_cos = -(torch.relu(-true_cos * 0.5 + 0.5) * (1.0 - cos_anneal_ratio) + torch.relu(-true_cos) * cos_anneal_ratio)
-    half = iter_cos * dists.reshape(-1) * 0.5
-    alpha = _section_alpha(sdf - half, sdf + half, inv_s).reshape(n_r, n_s)
+    alpha = _neus_alpha(sdf, grad, dirs_s, dists.reshape(-1), inv_s, cos_anneal_ratio).reshape(n_r, n_s)
     weights = alpha_to_weights(alpha)
     weight_sum = weights.sum(-1)
     color = (weights[..., None] * rgb).sum(1) + (1.0 - weight_sum)[:, None] * background[None, :]
-    grad_norm = grad.norm(dim=-1).reshape(n_r, n_s)
-    relax = (pts.norm(dim=-1) < 1.2 * cfg.bound_radius).to(grad_norm.dtype)
-    eikonal = ((grad_norm - 1.0).square() * relax).sum() / (relax.sum() + 1e-5)
+    relax = (flat.norm(dim=-1) < 1.2 * cfg.bound_radius).to(grad.dtype)
     unit_n = (grad / grad.norm(dim=-1, keepdim=True).clamp_min(1e-9)).reshape(n_r, n_s, 3)
     return {
         "color": color,
         "weight_sum": weight_sum,
         "depth": (weights * mid_z).sum(-1),
         "normal": (weights[..., None] * unit_n).sum(1),
-        "eikonal": eikonal,
-        "weights": weights,
-        "z": mid_z,
+        "eikonal": _eikonal(grad, relax),
+    }
+
+
+def render_rays_marched(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor, dirs: torch.Tensor,
+                        background: torch.Tensor, cfg: RenderConfig, occupancy: OccupancyGrid, *,
+                        cos_anneal_ratio: float = 1.0, perturb: bool = False,
+                        generator: torch.Generator | None = None, create_graph: bool = False
+                        ) -> dict[str, torch.Tensor]:
+    """Render R rays by uniform marching through the occupied cells of ``occupancy``.
+
+    Steps of ``dt = box diagonal / cfg.march_samples`` from the ray's entry into the box (one
+    random offset per ray with ``perturb``, mid-steps otherwise); the field is evaluated only at
+    samples in occupied cells, and, with ``cfg.min_transmittance`` > 0, only at those a first
+    no-gradient pass finds light reaching (transmittance above it). Rays with no sample show
+    the background. Same outputs as :func:`render_rays` (``eikonal`` over the shaded samples)."""
+    n_r = origins.shape[0]
+    lo, hi = occupancy.aabb[0], occupancy.aabb[1]
+    dt = float((hi - lo).norm()) / cfg.march_samples
+    near, far = near_far_box(origins, dirs, lo, hi)
+    span = (far - near).clamp_min(0.0)
+    n_max = max(1, int(torch.ceil(span.max() / dt)) if n_r else 1)
+    offset = (torch.rand(n_r, 1, generator=generator, device=origins.device) if perturb
+              else torch.full((n_r, 1), 0.5, device=origins.device))
+    z = near[:, None] + (torch.arange(n_max, device=origins.device)[None, :] + offset) * dt      # (R, S)
+    pts = origins[:, None, :] + dirs[:, None, :] * z[..., None]
+    keep = (z < far[:, None]) & occupancy.lookup(pts)
+    if cfg.min_transmittance > 0 and bool(keep.any()):
+        with torch.no_grad():
+            ri, si = keep.nonzero(as_tuple=True)
+            sdf, grad, _ = field.sdf_gradient(pts[ri, si], create_graph=False)
+            a = _neus_alpha(sdf, grad, dirs[ri], torch.full_like(sdf, dt), inv_s.detach(), cos_anneal_ratio)
+            alpha = torch.zeros(z.shape, device=z.device).index_put((ri, si), a)
+            trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-7], -1), -1)[:, :-1]
+            keep = keep & (trans > cfg.min_transmittance)                    # light still reaching the sample
+    ri, si = keep.nonzero(as_tuple=True)
+    x, d = pts[ri, si], dirs[ri]
+    sdf, grad, feat = field.sdf_gradient(x, create_graph=create_graph)
+    rgb = field.radiance(x, grad, d, feat)
+    a = _neus_alpha(sdf, grad, d, torch.full_like(sdf, dt), inv_s, cos_anneal_ratio)
+    w = alpha_to_weights(torch.zeros(z.shape, dtype=a.dtype, device=z.device).index_put((ri, si), a))[ri, si]
+    zeros = torch.zeros(n_r, dtype=a.dtype, device=z.device)
+    weight_sum = zeros.index_add(0, ri, w)
+    unit_n = grad / grad.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    color = (torch.zeros(n_r, 3, dtype=a.dtype, device=z.device).index_add(0, ri, w[:, None] * rgb)
+             + (1.0 - weight_sum)[:, None] * background[None, :])
+    return {
+        "color": color,
+        "weight_sum": weight_sum,
+        "depth": zeros.index_add(0, ri, w * z[ri, si]),
+        "normal": torch.zeros(n_r, 3, dtype=a.dtype, device=z.device).index_add(0, ri, w[:, None] * unit_n),
+        "eikonal": _eikonal(grad, torch.ones_like(sdf)),
     }

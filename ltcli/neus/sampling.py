@@ -48,3 +48,14 @@ def sample_pdf(bins: torch.Tensor, weights: torch.Tensor, n: int) -> torch.Tenso
     denom = cdf_a - cdf_b
     denom = torch.where(denom < 1e-5, torch.ones_like(denom), denom)
     return bin_b + (u - cdf_b) / denom * (bin_a - bin_b)
+
+
+def near_far_box(origins: torch.Tensor, dirs: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Slab test: (R, 3), (R, 3) unit, box corners (3,) -> near, far (R,) of the ray's segment
+    inside the box, ``near`` clamped to >= 0; ``far <= near`` where the ray misses it."""
+    inv = 1.0 / torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
+    t0, t1 = (lo - origins) * inv, (hi - origins) * inv
+    near = torch.minimum(t0, t1).amax(-1).clamp_min(0.0)
+    far = torch.maximum(t0, t1).amin(-1)
+    return near, far

@@ -19,9 +19,11 @@ import torch
 import torch.nn.functional as F
 
 from ltcli.errors import LtraceError
+from ltcli.factorize.losses import linear_to_srgb_t
 from ltcli.fields import build_field
 from ltcli.neus.config import TrainConfig
 from ltcli.neus.model import NeuSModel
+from ltcli.neus.occupancy import OccupancyGrid
 from ltcli.neus.renderer import render_rays
 from ltcli.metrics.image import psnr
 from ltcli.neus.report import save_curve_png, save_validation_png
@@ -54,11 +56,16 @@ class Trainer:
     ``checkpoint.pt``, ``val/step_NNNNNN.png``, ``curve.png``."""
 
     def __init__(self, cfg: TrainConfig, train: RayBank, val_views: list[ViewRays], background: torch.Tensor,
-                 out_dir: Path, *, device: torch.device | str = "cpu", progress: bool = True) -> None:
+                 out_dir: Path, *, device: torch.device | str = "cpu", progress: bool = True,
+                 occupancy_prior: torch.Tensor | None = None) -> None:
+        """``occupancy_prior``: (R^3,) bool cells that may hold surface (e.g. the visual hull) of
+        the occupancy grid, R = ``cfg.render.occupancy_res`` (all cells when None)."""
         if len(train) == 0:
             raise LtraceError("no training rays (the dataset has no train views?)")
         if cfg.color_loss_on not in ("all", "mask"):
             raise LtraceError(f"color_loss_on must be 'all' or 'mask', got '{cfg.color_loss_on}'")
+        if cfg.loss_space not in ("linear", "srgb"):
+            raise LtraceError(f"loss_space must be 'linear' or 'srgb', got '{cfg.loss_space}'")
         self.cfg = cfg
         self.device = torch.device(device)
         self.train_rays = RayBank(*(t.to(self.device) for t in (train.origins, train.dirs, train.rgb, train.alpha)))
@@ -67,7 +74,10 @@ class Trainer:
         self.out_dir = Path(out_dir)
         self.progress = progress
         torch.manual_seed(cfg.seed)
-        self.model = NeuSModel(build_field(cfg.field), cfg.init_variance).to(self.device)
+        field = build_field(cfg.field)
+        occ = (OccupancyGrid(torch.tensor(cfg.field.aabb), cfg.render.occupancy_res, occupancy_prior)
+               if cfg.render.occupancy_res > 0 else None)
+        self.model = NeuSModel(field, cfg.init_variance, occ).to(self.device)
         tables = self.model.field.table_parameters()
         ids = {id(p) for p, _, _ in tables}
         groups = [{"params": [p for p in self.model.parameters() if id(p) not in ids], "base_lr": cfg.lr}]
@@ -122,12 +132,18 @@ class Trainer:
         factor = lr_factor(self.step, cfg.iters, cfg.warmup_frac, cfg.final_lr_ratio)
         for g in self.optim.param_groups:
             g["lr"] = g["base_lr"] * factor
+        occ = self.model.occupancy
+        if occ is not None and self.step >= round(cfg.occ_warmup * cfg.iters) and self.step % cfg.occ_every == 0:
+            occ.update(self.model.field, float(self.model.inv_s().detach()))
         idx = torch.randint(len(rays), (cfg.batch_rays,), generator=self.gen, device=self.device)
         rgb, alpha = rays.rgb[idx], rays.alpha[idx]
         out = render_rays(self.model.field, self.model.inv_s(), rays.origins[idx], rays.dirs[idx], self.background,
                           cfg.render, cos_anneal_ratio=cos_anneal_ratio(self.step, cfg.iters, cfg.anneal_frac),
-                          perturb=True, generator=self.gen, create_graph=True)
-        err = (out["color"] - rgb).abs()
+                          perturb=True, generator=self.gen, create_graph=True, occupancy=occ)
+        if cfg.loss_space == "srgb":
+            err = (linear_to_srgb_t(out["color"].clamp(0.0, 1.0)) - linear_to_srgb_t(rgb.clamp(0.0, 1.0))).abs()
+        else:
+            err = (out["color"] - rgb).abs()
         if cfg.color_loss_on == "mask":
             color_loss = (err * alpha[:, None]).sum() / (3.0 * alpha.sum() + 1e-5)
         else:
@@ -145,7 +161,7 @@ class Trainer:
             loss = loss + cfg.mask_weight * mask_loss
             terms["mask"] = float(mask_loss.detach())
         if cfg.smooth_weight > 0 and hasattr(self.model.field, "smoothness"):
-            sm = self.model.field.smoothness()
+            sm = self.model.field.smoothness(self.gen)
             loss = loss + cfg.smooth_weight * sm
             terms["smooth"] = float(sm.detach())
         self.optim.zero_grad(set_to_none=True)

@@ -66,7 +66,7 @@ def render_view(model: NeuSModel, view: ViewRays, background: torch.Tensor, cfg:
     inv_s = model.inv_s().detach()
     for i in range(0, view.origins.shape[0], chunk):
         o, d = view.origins[i:i + chunk], view.dirs[i:i + chunk]
-        r = render_rays(model.field, inv_s, o, d, background, cfg)
+        r = render_rays(model.field, inv_s, o, d, background, cfg, occupancy=model.occupancy)
         out["color"].append(r["color"].detach())
         out["opacity"].append(r["weight_sum"].detach())
         if hits:

@@ -1,0 +1,80 @@
+"""Numba CPU kernels of :mod:`ltcli.fields.trilinear`: the same interpolant, value, spatial
+gradient and table backward, computed point by point without (N, 8, C) intermediates.
+
+Forward is parallel over points (each point independent, so deterministic); the backward
+scatter-adds into the table serially, in point order, so it is deterministic too.
+Arrays: ``table`` (R^3, C), ``u`` (N, 3) in the unit cube (clamped), float32 or float64.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(inline="always", cache=True)
+def _axis(x, res):
+    """One coordinate -> (cell index, fraction in the cell, d p / d x: res - 1 inside, 0 clamped)."""
+    s = (res - 1.0) if (x >= 0.0 and x <= 1.0) else 0.0
+    p = min(max(x, 0.0), 1.0) * (res - 1)
+    i0 = min(np.floor(p), res - 2.0)
+    return np.int64(i0), p - i0, s
+
+
+@njit(parallel=True, cache=True)
+def trilerp_forward(table, res, u, with_grad):
+    """-> (val (N, C), grad (N, C, 3)); grad is (N, C, 0)-shaped when not ``with_grad``."""
+    n_pts, c_dim = u.shape[0], table.shape[1]
+    val = np.zeros((n_pts, c_dim), table.dtype)
+    grad = np.zeros((n_pts, c_dim, 3 if with_grad else 0), table.dtype)
+    for n in prange(n_pts):
+        i0, f0, s0 = _axis(u[n, 0], res)
+        i1, f1, s1 = _axis(u[n, 1], res)
+        i2, f2, s2 = _axis(u[n, 2], res)
+        for dx in range(2):
+            wx = f0 if dx else 1.0 - f0
+            sx = 1.0 if dx else -1.0
+            for dy in range(2):
+                wy = f1 if dy else 1.0 - f1
+                sy = 1.0 if dy else -1.0
+                for dz in range(2):
+                    wz = f2 if dz else 1.0 - f2
+                    sz = 1.0 if dz else -1.0
+                    k = ((i0 + dx) * res + i1 + dy) * res + i2 + dz
+                    w = wx * wy * wz
+                    for c in range(c_dim):
+                        t = table[k, c]
+                        val[n, c] += w * t
+                        if with_grad:
+                            grad[n, c, 0] += sx * wy * wz * s0 * t
+                            grad[n, c, 1] += wx * sy * wz * s1 * t
+                            grad[n, c, 2] += wx * wy * sz * s2 * t
+    return val, grad
+
+
+@njit(cache=True)
+def trilerp_backward(d_table, res, u, g_val, g_grad, with_grad):
+    """Accumulate into ``d_table`` (R^3, C) the table gradient of ``sum g_val * val +
+    sum g_grad * grad`` (g_val (N, C), g_grad (N, C, 3) used when ``with_grad``)."""
+    n_pts, c_dim = u.shape[0], d_table.shape[1]
+    for n in range(n_pts):
+        i0, f0, s0 = _axis(u[n, 0], res)
+        i1, f1, s1 = _axis(u[n, 1], res)
+        i2, f2, s2 = _axis(u[n, 2], res)
+        for dx in range(2):
+            wx = f0 if dx else 1.0 - f0
+            sx = 1.0 if dx else -1.0
+            for dy in range(2):
+                wy = f1 if dy else 1.0 - f1
+                sy = 1.0 if dy else -1.0
+                for dz in range(2):
+                    wz = f2 if dz else 1.0 - f2
+                    sz = 1.0 if dz else -1.0
+                    k = ((i0 + dx) * res + i1 + dy) * res + i2 + dz
+                    w = wx * wy * wz
+                    for c in range(c_dim):
+                        acc = w * g_val[n, c]
+                        if with_grad:
+                            acc += (sx * wy * wz * s0 * g_grad[n, c, 0] + wx * sy * wz * s1 * g_grad[n, c, 1]
+                                    + wx * wy * sz * s2 * g_grad[n, c, 2])
+                        d_table[k, c] += acc
