@@ -814,7 +814,7 @@ def eval_chain_cmd(
     mesh_res: Optional[int] = typer.Option(None, "--mesh-res", min=8, help="Marching-cubes resolution [96]."),
     grid_res: Optional[int] = typer.Option(None, "--grid-res", min=8, help="Saved SDF grid resolution [64]."),
     vis_every: Optional[int] = typer.Option(None, "--vis-every", min=1, help="Visibility (and so factorize) on "
-                                            "every N-th train view [3]."),
+                                            "every N-th train view [6]."),
     vis_downscale: Optional[int] = typer.Option(None, "--vis-downscale", min=1, help="Visibility at 1/N of the "
                                                 "train views' size, both methods [2]."),
     relight_res: Optional[int] = typer.Option(None, "--relight-res", min=8, help="Relight renders' longest side, px [32]."),
@@ -826,8 +826,8 @@ def eval_chain_cmd(
                                         "$LTRACE_DATA/multiview/nerf_synthetic_lego_400)."),
     no_lego: bool = typer.Option(False, "--no-lego", help="Skip the lego novel-view fit."),
     lego_downscale: Optional[int] = typer.Option(None, "--lego-downscale", min=1, help="Lego downscale [4: 100 px]."),
-    lego_views: Optional[int] = typer.Option(None, "--lego-views", min=1, help="Lego train views [40]."),
-    lego_iters: Optional[int] = typer.Option(None, "--lego-iters", min=1, help="Lego NeuS steps [600]."),
+    lego_views: Optional[int] = typer.Option(None, "--lego-views", min=1, help="Lego train views [30]."),
+    lego_iters: Optional[int] = typer.Option(None, "--lego-iters", min=1, help="Lego NeuS steps [400]."),
     lpips: Optional[str] = typer.Option(None, "--lpips", help="alex, vgg or none [alex; n/a without local weights]."),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch CPU threads [1: no oversubscription "
                                           "on a shared CPU]."),

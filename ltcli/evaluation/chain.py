@@ -71,7 +71,7 @@ class ChainSize:
     surface_iters: int = 400
     mesh_res: int = 96
     grid_res: int = 64
-    vis_every: int = 3
+    vis_every: int = 6
     vis_downscale: int = 2
     relight_res: int | None = 32
     lt_iters: int = 20
@@ -79,8 +79,8 @@ class ChainSize:
     probes: str = ""
     lego: str | None = ""
     lego_downscale: int = 4
-    lego_views: int = 40
-    lego_iters: int = 600
+    lego_views: int = 30
+    lego_iters: int = 400
     lego_test_views: int = 4
     lpips: str = "alex"
     threads: int = 1
