@@ -19,6 +19,8 @@ STAGES = {"ingest": ingest.run, "fit-surface": fit_surface.run, "extract-mesh": 
           "visibility": visibility.run, "factorize": factorize.run, "relight": relight.run, "evaluate": evaluate.run}
 
 
+@pytest.mark.slow
+@pytest.mark.data
 @pytest.mark.skipif(not PROBES.is_dir(), reason="needs $LTRACE_DATA/probes/blender_studiolights")
 def test_quick_chain_runs_both_branches_and_writes_the_report(tmp_path):
     # lego is left out here (its NeuS-only evaluate is covered in test_evaluate_stage)

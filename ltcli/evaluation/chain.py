@@ -118,7 +118,9 @@ def probe_files(folder: Path) -> list[Path]:
 @dataclass
 class Step:
     """One stage call of the chain: what ran, how long (wall and this process's CPU seconds,
-    all threads), whether it was a cache hit, and the 1-minute load average when it ended."""
+    all threads), whether it was a cache hit, the 1-minute load average when it ended, and the
+    artifact's own wall seconds when it was made (``made_s``: the manifest's total; for a cache
+    hit, the time of the earlier run that made it)."""
 
     scene: str
     step: str
@@ -127,6 +129,7 @@ class Step:
     cpu_s: float
     cached: bool
     load1: float
+    made_s: float
 
 
 class Chain:
@@ -143,7 +146,7 @@ class Chain:
         w0, c0 = time.perf_counter(), time.process_time()
         art = self.stages[stage](ws, params)
         st = Step(scene, step, art.ref, time.perf_counter() - w0, time.process_time() - c0, art.ref in before,
-                  os.getloadavg()[0])
+                  os.getloadavg()[0], float(art.manifest["timings"].get("total", 0.0)))
         self.steps.append(st)
         self.log(f"{scene:>7} {step:<16} {art.ref:<14} {'cached' if st.cached else f'{st.wall_s:7.1f} s wall'}"
                  f"  {st.cpu_s:7.1f} s CPU  load {st.load1:.1f}")
@@ -233,17 +236,20 @@ def probe_table(records: list[Record], table: str = "relight_aligned", metric: s
 
 
 def _step_table(steps: list[Step]) -> str:
-    lines = ["| scene | step | artifact | wall s | CPU s | cached | load (1 min) |", "|---|---|---|---:|---:|---|---:|"]
+    lines = ["| scene | step | artifact | wall s | CPU s | cached | made in s | load (1 min) |",
+             "|---|---|---|---:|---:|---|---:|---:|"]
     for s in steps:
         lines.append(f"| {s.scene} | {s.step} | {s.ref} | {s.wall_s:.1f} | {s.cpu_s:.1f} | "
-                     f"{'yes' if s.cached else 'no'} | {s.load1:.1f} |")
+                     f"{'yes' if s.cached else 'no'} | {s.made_s:.1f} | {s.load1:.1f} |")
     per_scene: dict[str, list[float]] = {}
     for s in steps:
-        per_scene.setdefault(s.scene, [0.0, 0.0])
+        per_scene.setdefault(s.scene, [0.0, 0.0, 0.0])
         per_scene[s.scene][0] += s.wall_s
         per_scene[s.scene][1] += s.cpu_s
-    lines += ["", "| scene | wall s | CPU s |", "|---|---:|---:|"]
-    lines += [f"| {k} | {w:.1f} | {c:.1f} |" for k, (w, c) in per_scene.items()]
+        per_scene[s.scene][2] += s.made_s
+    lines += ["", "| scene | wall s (this run) | CPU s (this run) | made in s (every artifact, cached ones included) |",
+              "|---|---:|---:|---:|"]
+    lines += [f"| {k} | {w:.1f} | {c:.1f} | {m:.1f} |" for k, (w, c, m) in per_scene.items()]
     return "\n".join(lines) + "\n"
 
 
