@@ -107,7 +107,7 @@ class ChainSize:
 
 FULL = ChainSize()
 QUICK = ChainSize(scenes=("blocks",), views=8, eval_views=1, res=16, spp=4, surface_iters=10, mesh_res=24,
-                  grid_res=16, vis_every=4, vis_downscale=2, relight_res=8, factorize_iters=10, lego_downscale=25, lego_views=4,
+                  grid_res=16, vis_every=4, vis_downscale=2, relight_res=None, factorize_iters=10, lego_downscale=25, lego_views=4,
                   lego_iters=10, lego_test_views=1, lpips="none")
 
 
