@@ -43,6 +43,7 @@ bench: setup
 	$(LTRACE) bench visibility
 	$(LTRACE) bench relight --probe $(PROBES)/city.exr
 	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 4 --iters 2000
+	$(LTRACE) bench geometry --json runs/bench/geometry.json
 
 # The evaluation chain: blocks, thin, glossy with L-Tracing@20 and volume visibility side by side,
 # lego novel views, the supplementary's Tables 1-3 in reports/ (SUMMARY.md, tables, plots, contact
