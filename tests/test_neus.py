@@ -171,11 +171,13 @@ def _tiny_cfg(iters: int, **kw) -> TrainConfig:
     return cfg
 
 
-def test_resume_continues_bit_for_bit(tmp_path):
+@pytest.mark.parametrize("occupancy_res", [0, 8])
+def test_resume_continues_bit_for_bit(tmp_path, occupancy_res):
     torch.set_num_threads(1)
     vs = scene.views(4, 12)
     bank = RayBank.from_views(vs)
-    cfg = _tiny_cfg(8)
+    cfg = _tiny_cfg(8, occ_every=2, occ_warmup=0.25)
+    cfg.render.occupancy_res = occupancy_res                       # hierarchical sampler / occupancy marching
     full = Trainer(cfg, bank, [], scene.WHITE, tmp_path / "full", progress=False)
     full.train()
     part = Trainer(cfg, bank, [], scene.WHITE, tmp_path / "part", progress=False)

@@ -68,11 +68,13 @@ def preset(name: str) -> TrainConfig:
     """``fast``: dense-grid field for CPUs; ``paper``: supplementary §3 (8x256 MLP, 1024 rays,
     150k iterations, 5e-4 -> 5e-5, 64 + 64 samples)."""
     if name == "fast":
-        return TrainConfig(preset="fast", iters=3000, batch_rays=2048, lr=5e-3, lr_grid=2e-2, warmup_frac=0.02,
+        # occupancy marching + sRGB loss + 2048 rays (render.occupancy_res=64, loss_space=srgb,
+        # batch_rays=2048) measured 16.00 dB test on lego 100x100 at 800 steps, below this
+        # configuration's 17.45 dB at 600: available as overrides, not the default
+        return TrainConfig(preset="fast", iters=3000, batch_rays=512, lr=5e-3, lr_grid=2e-2, warmup_frac=0.02,
                            anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048, smooth_weight=1e-3,
-                           loss_space="srgb", ckpt_every=100, field=FieldConfig(kind="grid"),
-                           render=RenderConfig(n_samples=48, n_importance=48, up_sample_steps=3, occupancy_res=64,
-                                               march_samples=512))
+                           ckpt_every=100, field=FieldConfig(kind="grid"),
+                           render=RenderConfig(n_samples=48, n_importance=48, up_sample_steps=3))
     if name == "paper":
         return TrainConfig(preset="paper", iters=150_000, batch_rays=1024, lr=5e-4, lr_grid=5e-4, lr_sdf=5e-4,
                            field=FieldConfig(kind="mlp"), render=RenderConfig(64, 64, 4), val_every=5000,
