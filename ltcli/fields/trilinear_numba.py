@@ -21,6 +21,16 @@ def _axis(x, res):
     return np.int64(i0), p - i0, s
 
 
+@njit(inline="always", cache=True)
+def _corner(j, i0, i1, i2, f0, f1, f2, s0, s1, s2, res):
+    """Corner j (bits dx dy dz) of the cell: flat index, weight, d weight / d u (3 values)."""
+    dx, dy, dz = (j >> 2) & 1, (j >> 1) & 1, j & 1
+    wx, wy, wz = (f0 if dx else 1.0 - f0), (f1 if dy else 1.0 - f1), (f2 if dz else 1.0 - f2)
+    sx, sy, sz = (1.0 if dx else -1.0), (1.0 if dy else -1.0), (1.0 if dz else -1.0)
+    k = ((i0 + dx) * res + i1 + dy) * res + i2 + dz
+    return k, wx * wy * wz, sx * wy * wz * s0, wx * sy * wz * s1, wx * wy * sz * s2
+
+
 @njit(parallel=True, cache=True)
 def trilerp_forward(table, res, u, with_grad):
     """-> (val (N, C), grad (N, C, 3)); grad is (N, C, 0)-shaped when not ``with_grad``."""
@@ -31,24 +41,15 @@ def trilerp_forward(table, res, u, with_grad):
         i0, f0, s0 = _axis(u[n, 0], res)
         i1, f1, s1 = _axis(u[n, 1], res)
         i2, f2, s2 = _axis(u[n, 2], res)
-        for dx in range(2):
-            wx = f0 if dx else 1.0 - f0
-            sx = 1.0 if dx else -1.0
-            for dy in range(2):
-                wy = f1 if dy else 1.0 - f1
-                sy = 1.0 if dy else -1.0
-                for dz in range(2):
-                    wz = f2 if dz else 1.0 - f2
-                    sz = 1.0 if dz else -1.0
-                    k = ((i0 + dx) * res + i1 + dy) * res + i2 + dz
-                    w = wx * wy * wz
-                    for c in range(c_dim):
-                        t = table[k, c]
-                        val[n, c] += w * t
-                        if with_grad:
-                            grad[n, c, 0] += sx * wy * wz * s0 * t
-                            grad[n, c, 1] += wx * sy * wz * s1 * t
-                            grad[n, c, 2] += wx * wy * sz * s2 * t
+        for j in range(8):
+            k, w, gx, gy, gz = _corner(j, i0, i1, i2, f0, f1, f2, s0, s1, s2, res)
+            for c in range(c_dim):
+                t = table[k, c]
+                val[n, c] += w * t
+                if with_grad:
+                    grad[n, c, 0] += gx * t
+                    grad[n, c, 1] += gy * t
+                    grad[n, c, 2] += gz * t
     return val, grad
 
 
@@ -61,20 +62,10 @@ def trilerp_backward(d_table, res, u, g_val, g_grad, with_grad):
         i0, f0, s0 = _axis(u[n, 0], res)
         i1, f1, s1 = _axis(u[n, 1], res)
         i2, f2, s2 = _axis(u[n, 2], res)
-        for dx in range(2):
-            wx = f0 if dx else 1.0 - f0
-            sx = 1.0 if dx else -1.0
-            for dy in range(2):
-                wy = f1 if dy else 1.0 - f1
-                sy = 1.0 if dy else -1.0
-                for dz in range(2):
-                    wz = f2 if dz else 1.0 - f2
-                    sz = 1.0 if dz else -1.0
-                    k = ((i0 + dx) * res + i1 + dy) * res + i2 + dz
-                    w = wx * wy * wz
-                    for c in range(c_dim):
-                        acc = w * g_val[n, c]
-                        if with_grad:
-                            acc += (sx * wy * wz * s0 * g_grad[n, c, 0] + wx * sy * wz * s1 * g_grad[n, c, 1]
-                                    + wx * wy * sz * s2 * g_grad[n, c, 2])
-                        d_table[k, c] += acc
+        for j in range(8):
+            k, w, gx, gy, gz = _corner(j, i0, i1, i2, f0, f1, f2, s0, s1, s2, res)
+            for c in range(c_dim):
+                acc = w * g_val[n, c]
+                if with_grad:
+                    acc += gx * g_grad[n, c, 0] + gy * g_grad[n, c, 1] + gz * g_grad[n, c, 2]
+                d_table[k, c] += acc
