@@ -71,8 +71,12 @@ def preset(name: str) -> TrainConfig:
         # occupancy marching + sRGB loss + 2048 rays (render.occupancy_res=64, loss_space=srgb,
         # batch_rays=2048) measured 16.00 dB test on lego 100x100 at 800 steps, below this
         # configuration's 17.45 dB at 600: available as overrides, not the default
-        return TrainConfig(preset="fast", iters=3000, batch_rays=512, lr=5e-3, lr_grid=2e-2, warmup_frac=0.02,
-                           anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048, smooth_weight=1e-3,
+        # lr_sdf 1.0, smooth_weight 0.05, mask_weight 1.0 (was 0.1, 1e-3, 0.1): blocks 64x64, 40 views,
+        # 300 steps: test PSNR 17.95 -> 24.34 dB, Chamfer 5.1 -> 1.9 % of the diameter, NC 0.56 -> 0.66
+        # (`ltrace run builtin:blocks?views=40&res=64 --until extract-mesh --set fit-surface.iters=300`)
+        return TrainConfig(preset="fast", iters=3000, batch_rays=512, lr=5e-3, lr_grid=2e-2, lr_sdf=1.0,
+                           warmup_frac=0.02, anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048,
+                           smooth_weight=0.05, mask_weight=1.0,
                            ckpt_every=100, field=FieldConfig(kind="grid"),
                            render=RenderConfig(n_samples=48, n_importance=48, up_sample_steps=3))
     if name == "paper":
