@@ -42,10 +42,8 @@ def test_numba_kernel_matches_torch_reference_on_decisions(torus_box, params):
     a = trace_visibility(grid, pts, nrm, dirs, params, backend="numba")
     b = trace_visibility(grid, pts, nrm, dirs, params, backend="torch")
     assert a.rays == b.rays > 3000
-    mism = int((a.vis != b.vis).sum())
-    assert mism <= max(2, a.rays // 10000), f"{mism} decision mismatches of {a.rays}"
-    assert (a.status == BACKFACING).sum() == (b.status == BACKFACING).sum()
-    assert np.mean(a.steps == b.steps) > 0.999
+    np.testing.assert_array_equal(a.status, b.status)  # the same float32 operations in the same order
+    np.testing.assert_array_equal(a.steps, b.steps)
 
 
 def _plane_ray(phi_deg, t0=1.0):

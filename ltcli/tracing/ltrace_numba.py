@@ -1,16 +1,16 @@
 """L-Tracing on a dense grid SDF: Numba ``parallel=True`` CPU kernel, 8 rays in flight per thread.
 
-Each step's 8 trilinear loads depend on the previous step, so every thread interleaves ``LANES``
-independent rays and refills a lane as soon as its ray finishes (FEASIBILITY-KERNELS.md: 5.6 ->
-9.7 M rays/s). The lookup is written to compile to straight-line code: no libm ``floorf`` calls
-(truncation of the non-negative grid coordinate instead) and unsigned flat indices (no
-negative-index fix-ups): 35-40 % less CPU time per lookup than 3-D indexing with ``math.floor``. Arithmetic is float32
+Each step's 8 trilinear loads depend on the previous step, so every thread keeps ``LANES``
+independent rays in flight and refills a lane as soon as its ray finishes (FEASIBILITY-KERNELS.md:
+5.6 -> 9.7 M rays/s). The lanes step in lockstep: one vector lookup for all of them
+(``_lookup_lanes``: LLVM vector code with masked gathers, which Numba does not generate by
+itself), then the scalar per-lane decisions. The scalar ``_lookup`` (camera rays, f at the points)
+compiles to straight-line code: no libm ``floorf`` calls (truncation of the non-negative grid
+coordinate instead) and unsigned flat indices (no negative-index fix-ups). Arithmetic is float32
 with float32 constants, in the order of ``ltcli.sdf.grid.trilinear`` and
-``ltcli.tracing.ltrace_torch``; the march kernel lets LLVM fuse multiply-adds (fastmath
-``contract`` only: no reassociation, NaN/inf semantics kept), ~10 % faster, so its f differs from
-the reference by about one ulp and decisions match the torch reference up to rounding ties
-(1 of 1.75 M shadow rays on blocks, 0 of 1.5 M on cow).
-CPU only: on CUDA the torch reference runs instead.
+``ltcli.tracing.ltrace_torch`` and without fused multiply-adds, so status and steps equal the torch
+reference's bit for bit (all of blocks' first 512 k shadow rays; FMA contraction would be ~4 %
+faster). CPU only: on CUDA the torch reference runs instead.
 """
 
 from __future__ import annotations
@@ -18,7 +18,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from ltcli.sdf.grid import GridSDF
 from ltcli.tracing.params import LTraceParams
@@ -83,6 +86,79 @@ def _grid_args(grid: GridSDF) -> tuple:
             f32(grid.res - 2))
 
 
+_VF = ir.VectorType(ir.FloatType(), LANES)
+_VI = ir.VectorType(ir.IntType(64), LANES)
+
+
+def _splat(builder: ir.IRBuilder, x: ir.Value, vt: ir.VectorType) -> ir.Value:
+    v = builder.insert_element(ir.Constant(vt, ir.Undefined), x, ir.Constant(ir.IntType(32), 0))
+    return builder.shuffle_vector(v, ir.Constant(vt, ir.Undefined),
+                                  ir.Constant(ir.VectorType(ir.IntType(32), LANES), [0] * LANES))
+
+
+def _call(builder: ir.IRBuilder, name: str, ret: ir.Type, args: list) -> ir.Value:
+    fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ret, [a.type for a in args]), name)
+    return builder.call(fn, args)
+
+
+@intrinsic
+def _lookup_lanes(typingctx, gf, res, bound, scale, rm1, rm2, px, py, pz, wx, wy, wz, rr, out):
+    """``_lookup`` of all LANES lanes at once, as LLVM vector code with masked gathers: out[j] = f(p[j] +
+    rr[j] * w[j]) for the (LANES,) float32 arrays px..wz, rr, out. The same float32 operations as
+    ``ltcli.sdf.grid.trilinear`` in the same order, without fused multiply-adds (so f equals the torch
+    reference's bit for bit); min/max are compare-and-select (the operands are never NaN)."""
+    sig = types.void(gf, res, bound, scale, rm1, rm2, px, py, pz, wx, wy, wz, rr, out)
+
+    def codegen(context, builder, signature, args):
+        def data(i: int) -> ir.Value:
+            return context.make_array(signature.args[i])(context, builder, args[i]).data
+
+        def vload(i: int) -> ir.Value:
+            return builder.load(builder.bitcast(data(i), _VF.as_pointer()), align=4)
+
+        def vmin(x, y):
+            return builder.select(builder.fcmp_ordered("<", y, x), y, x)
+
+        def vmax(x, y):
+            return builder.select(builder.fcmp_ordered(">", y, x), y, x)
+
+        def lerp(a, b, t):
+            return builder.fadd(a, builder.fmul(builder.fsub(b, a), t))
+
+        n = _splat(builder, args[1], _VI)
+        b, sc, r1, r2 = (_splat(builder, args[i], _VF) for i in (2, 3, 4, 5))
+        zero = ir.Constant(_VF, [0.0] * LANES)
+        r = vload(12)
+        p = [builder.fadd(vload(6 + a), builder.fmul(r, vload(9 + a))) for a in range(3)]
+        c = [vmin(vmax(pa, builder.fneg(b)), b) for pa in p]
+        u = [vmin(vmax(builder.fmul(builder.fadd(ca, b), sc), zero), r1) for ca in c]
+        i = [builder.fptosi(vmin(ua, r2), _VI) for ua in u]
+        w = [builder.fsub(ua, builder.sitofp(ia, _VF)) for ua, ia in zip(u, i)]
+        b0 = builder.add(i[0], builder.mul(n, builder.add(i[1], builder.mul(n, i[2]))))
+        b2 = builder.add(b0, builder.mul(n, n))
+        base = _splat(builder, builder.ptrtoint(data(0), ir.IntType(64)), _VI)
+        four, one = ir.Constant(_VI, [4] * LANES), ir.Constant(_VI, [1] * LANES)
+        mask = ir.Constant(ir.VectorType(ir.IntType(1), LANES), [1] * LANES)
+        ptrs = ir.VectorType(ir.FloatType().as_pointer(), LANES)
+
+        def at(idx):
+            addr = builder.inttoptr(builder.add(base, builder.mul(idx, four)), ptrs)
+            return _call(builder, f"llvm.masked.gather.v{LANES}f32.v{LANES}p0", _VF,
+                         [addr, ir.Constant(ir.IntType(32), 4), mask, ir.Constant(_VF, ir.Undefined)])
+
+        row = [lerp(at(k), at(builder.add(k, one)), w[0]) for k in (b0, builder.add(b0, n), b2, builder.add(b2, n))]
+        f = lerp(lerp(row[0], row[1], w[1]), lerp(row[2], row[3], w[1]), w[2])
+        d = [builder.fsub(pa, ca) for pa, ca in zip(p, c)]
+        d2 = builder.fadd(builder.fadd(builder.fmul(d[0], d[0]), builder.fmul(d[1], d[1])), builder.fmul(d[2], d[2]))
+        fc = vmax(f, zero)
+        outside = _call(builder, f"llvm.sqrt.v{LANES}f32", _VF, [builder.fadd(d2, builder.fmul(fc, fc))])
+        f = builder.select(builder.fcmp_ordered(">", d2, zero), outside, f)
+        builder.store(f, builder.bitcast(data(13), _VF.as_pointer()), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @njit(inline="always", cache=True)
 def _setup(pts, nrm, dirs, fx, p, q, start, r2, box, adaptive, iters, cap, radius):
     """Per-ray setup of pair (p, q), as ``ltcli.tracing.pairs.make_pairs`` (float64, same order).
@@ -124,7 +200,7 @@ def _setup(pts, nrm, dirs, fx, p, q, start, r2, box, adaptive, iters, cap, radiu
     return c, np.float32(t0), slack, budget
 
 
-@njit(parallel=True, cache=True, fastmath={"contract"})  # FMA contraction: ~10 % faster, f within ~1 ulp
+@njit(parallel=True, cache=True)
 def _march_kernel(gf, res, bound, scale, rm1, rm2, pts, nrm, dirs, fx, start, r2, box, adaptive, iters, cap,
                   converge, eps, offset, lip, relax, radius, omd, tail, status, steps):
     n_p, n_l = status.shape
@@ -152,8 +228,8 @@ def _march_kernel(gf, res, bound, scale, rm1, rm2, pts, nrm, dirs, fx, start, r2
         bud = np.zeros(LANES, np.int32)
         ns = np.zeros(LANES, np.int32)
         hm = np.zeros(LANES, np.float32)  # tail check: minimum step (0: not in the tail)
-        busy = True
-        while busy:
+        fo = np.zeros(LANES, np.float32)
+        while True:
             busy = False
             for j in range(LANES):
                 while not act[j] and nxt < k1:  # (re)fill an idle lane with the next front-facing pair
@@ -177,12 +253,16 @@ def _march_kernel(gf, res, bound, scale, rm1, rm2, pts, nrm, dirs, fx, start, r2
                         fl[j] = _F0
                         ns[j] = 0
                         hm[j] = _F0
+                busy = busy or act[j]
+            if not busy:
+                break
+            _lookup_lanes(gf, res, bound, scale, rm1, rm2, px0, py0, pz0, wx, wy, wz, rr, fo)  # idle lanes: ignored
+            for j in range(LANES):
                 if not act[j]:
                     continue
-                busy = True
                 k = lk[j]
                 r = rr[j]
-                f = _lookup(gf, res, bound, scale, rm1, rm2, px0[j] + r * wx[j], py0[j] + r * wy[j], pz0[j] + r * wz[j])
+                f = fo[j]
                 if lip != _F1:
                     f = f / lip
                 ns[j] += 1

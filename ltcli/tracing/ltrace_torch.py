@@ -2,8 +2,8 @@
 
 Marches the rays of ``RayPairs`` exactly as documented in ``ltcli.tracing.params``; finished
 rays are retired every step (the state of the active rays is compacted). The Numba kernel
-(``ltcli.tracing.ltrace_numba``) performs the same float32 operations in the same order, so
-the two agree on every decision except float-rounding ties.
+(``ltcli.tracing.ltrace_numba``) performs the same float32 operations in the same order (no fused
+multiply-adds), so on a grid SDF the two give the same status and steps bit for bit.
 """
 
 from __future__ import annotations
