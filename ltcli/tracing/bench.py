@@ -9,7 +9,10 @@ unless thin parts need 192^3 or 256^3), the same points. Rows: L-Tracing (both r
 at 5/10/20/40/80 iterations, adaptive, relaxed, the default rule on the unfitted 128^3 grid over
 [-1, 1]^3, the torch reference; volume integration (on a
 subset of the points; rays/s measured there); Embree on the GT mesh and on the marching-cubes
-mesh of the grid. Agreement and error rates are over front-facing (traced) pairs; volume
+mesh of the grid. The two rows whose throughputs are compared (Embree on the marching-cubes mesh and
+L-Tracing with the default parameters, converge N=20) are timed as the median of ``speed_repeats``
+alternating runs, so load changes on a shared machine hit both alike; every other row is timed
+once. Agreement and error rates are over front-facing (traced) pairs; volume
 visibility counts as visible above 0.5; mean_vis_abs_err is the mean over points of
 |mean-over-texels visibility - truth|.
 """
@@ -58,12 +61,13 @@ class BenchConfig:
     torch_points: int = 400
     grid_resolutions: tuple[int, ...] = FIT_RESOLUTIONS
     view512: bool = True
+    speed_repeats: int = 5
 
     @staticmethod
     def make(quick: bool) -> "BenchConfig":
         if quick:
             return BenchConfig(views=2, res=48, max_points=1500, volume_points=40, torch_points=150,
-                               grid_resolutions=(96,), view512=False)
+                               grid_resolutions=(96,), view512=False, speed_repeats=3)
         return BenchConfig()
 
 
@@ -132,6 +136,17 @@ def marching_cubes_mesh(grid: GridSDF) -> trimesh.Trimesh:
     return trimesh.Trimesh(v - grid.bound, f[:, ::-1], process=False)
 
 
+def _interleaved_seconds(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
+    """Median wall-clock seconds of each callable over ``repeats`` rounds that run them in turn."""
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(max(repeats, 1)):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
 def _record(scene: str, method: str, rule: str, setting: str, iters: int, seconds: float, rays: int,
             metrics: dict, steps: float = 0.0, timeouts: float = 0.0) -> dict:
     return {"scene": scene, "method": method, "rule": rule, "setting": setting, "iters": iters,
@@ -160,12 +175,14 @@ def bench_scene(name: str, mesh: trimesh.Trimesh, cfg: BenchConfig, say: Callabl
     rows.append(_record(name, "mesh-gt", "exact", "embree OCCLUDED, GT mesh", 0, sec, rays, score(truth, truth, traced)))
     mc = marching_cubes_mesh(grid)
     mc_caster = MeshCaster(mc)
-    t0 = time.perf_counter()
     mc_r = mesh_visibility(mc_caster, pts, nrm, dirs)
-    sec = time.perf_counter() - t0
-    rows.append(_record(name, "mesh-extracted", "exact", f"embree, marching cubes of the grid ({len(mc.faces)} faces)",
-                        0, sec, rays, score(mc_r.vis, truth, traced)))
     trace_visibility(grid, pts[:8], nrm[:8], dirs, LTraceParams(), backend="numba")  # compile / load cache
+    speed = _interleaved_seconds({
+        "mesh": lambda: mesh_visibility(mc_caster, pts, nrm, dirs),
+        "ltrace": lambda: trace_visibility(grid, pts, nrm, dirs, LTraceParams(), backend="numba"),
+    }, cfg.speed_repeats)
+    rows.append(_record(name, "mesh-extracted", "exact", f"embree, marching cubes of the grid ({len(mc.faces)} faces)",
+                        0, speed["mesh"], rays, score(mc_r.vis, truth, traced)))
     ablation = {"truth": truth[: len(samples.pix0)].mean(1)}
     settings = [(rule, it, LTraceParams(rule=rule, iters=it)) for rule in ("converge", "paper") for it in ITERS]
     settings += [("converge", 0, LTraceParams(adaptive=1e-3)), ("converge", 20, LTraceParams(relax=1.6)),
@@ -175,7 +192,7 @@ def bench_scene(name: str, mesh: trimesh.Trimesh, cfg: BenchConfig, say: Callabl
             [("converge", 20, LTraceParams(), unfitted, f"N=20, unfitted {unfitted.res}^3 grid over [-1, 1]^3")]:
         t0 = time.perf_counter()
         r = trace_visibility(g, pts, nrm, dirs, p, backend="numba")
-        sec = time.perf_counter() - t0
+        sec = speed["ltrace"] if g is grid and p == LTraceParams() else time.perf_counter() - t0
         tout = float(np.isin(r.status[traced], (TIMEOUT_VISIBLE, TIMEOUT_OCCLUDED)).mean())
         rows.append(_record(name, "ltrace", rule, setting, it, sec, r.rays, score(r.vis, truth, traced),
                             float(r.steps[traced].mean()), tout))
