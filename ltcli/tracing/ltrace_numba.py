@@ -1,12 +1,14 @@
-"""L-Tracing on a dense grid SDF: Numba ``parallel=True`` CPU kernel, 8 rays in flight per thread.
+"""L-Tracing on a dense grid SDF: Numba ``parallel=True`` CPU kernel, 32 rays in flight per thread.
 
 Each step's 8 trilinear loads depend on the previous step, so every thread keeps ``LANES``
 independent rays in flight and refills a lane as soon as its ray finishes (FEASIBILITY-KERNELS.md:
 5.6 -> 9.7 M rays/s). The lanes step in lockstep: one vector lookup for all of them
 (``_lookup_lanes``: LLVM vector code with masked gathers, which Numba does not generate by
-itself), then the scalar per-lane decisions. The scalar ``_lookup`` (camera rays, f at the points)
-compiles to straight-line code: no libm ``floorf`` calls (truncation of the non-negative grid
-coordinate instead) and unsigned flat indices (no negative-index fix-ups). Arithmetic is float32
+itself), then the scalar per-lane decisions. With the vector lookup, wider is faster: CPU time per
+pass 8 -> 16 -> 32 lanes -13..-21 % -> -30 % (64: as 32), measured on blocks/glossy at load ~4.5.
+The scalar ``_lookup`` (camera rays, f at the points) compiles to straight-line code: no libm
+``floorf`` calls (truncation of the non-negative grid coordinate instead) and unsigned flat indices
+(no negative-index fix-ups). Arithmetic is float32
 with float32 constants, in the order of ``ltcli.sdf.grid.trilinear`` and
 ``ltcli.tracing.ltrace_torch`` and without fused multiply-adds, so status and steps equal the torch
 reference's bit for bit (all of blocks' first 512 k shadow rays; FMA contraction would be ~4 %
@@ -26,7 +28,7 @@ from numba.extending import intrinsic
 from ltcli.sdf.grid import GridSDF
 from ltcli.tracing.params import LTraceParams
 
-LANES = 8
+LANES = 32  # rays in flight per thread (the vector width of ``_lookup_lanes``)
 BLOCK = 4096
 
 _F0 = np.float32(0.0)
