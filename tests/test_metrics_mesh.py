@@ -120,3 +120,21 @@ def test_bunny_vs_offset_bunny():
     res = mesh_metrics(shifted, bunny, n_samples=2000)
     assert 0 < res.chamfer_l1 <= t + 1e-12                          # a shift moves points by at most t
     assert res.normal_consistency > 0.9
+
+
+def test_degenerate_faces_do_not_break_the_metrics():
+    """Marching cubes can emit zero-area faces (repeated or collinear corners): the exact
+    point-triangle kernel must return finite distances, and such faces (no area: never
+    sampled, and a degenerate face's points lie on its neighbours) change no metric."""
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    v, f = sphere.vertices, sphere.faces
+    a, b = f[0, 0], f[0, 1]
+    mid = len(v)
+    bad = np.vstack([v, 0.5 * (v[a] + v[b])])                       # a point on an existing edge
+    faces = np.vstack([f, [[a, a, b], [a, mid, b], [b, b, b]]])     # zero-length edge, collinear, point
+    degenerate = trimesh.Trimesh(bad, faces, process=False)
+    ref = mesh_metrics(sphere, trimesh.creation.icosphere(subdivisions=4, radius=1.02))
+    got = mesh_metrics(degenerate, trimesh.creation.icosphere(subdivisions=4, radius=1.02))
+    assert np.isfinite(got.chamfer_l1)
+    assert got.chamfer_l1 == pytest.approx(ref.chamfer_l1, rel=1e-6)
+    assert got.normal_consistency == pytest.approx(ref.normal_consistency, rel=1e-6)

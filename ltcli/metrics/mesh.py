@@ -64,10 +64,18 @@ class MeshMetrics:
         return asdict(self)
 
 
+@njit(inline="always", cache=True)
+def _ratio(a: float, b: float) -> float:
+    """a / b, and 0 for b == 0 (an edge of zero length: its start point is its closest point)."""
+    return a / b if b != 0.0 else 0.0
+
+
 @njit(cache=True)
 def _point_triangle_sq(p: np.ndarray, t: np.ndarray) -> float:
     """Squared distance from p (3,) to the triangle t (3, 3) (Ericson, Real-Time Collision
-    Detection 5.1.5: the Voronoi region of p decides the closest feature), in scalars."""
+    Detection 5.1.5: the Voronoi region of p decides the closest feature), in scalars;
+    a degenerate triangle (zero-length edge, zero area) gives the distance to one of its points
+    (an upper bound, finite: its non-degenerate neighbours on a mesh hold the closest point)."""
     ax, ay, az = t[0, 0], t[0, 1], t[0, 2]
     abx, aby, abz = t[1, 0] - ax, t[1, 1] - ay, t[1, 2] - az
     acx, acy, acz = t[2, 0] - ax, t[2, 1] - ay, t[2, 2] - az
@@ -85,15 +93,19 @@ def _point_triangle_sq(p: np.ndarray, t: np.ndarray) -> float:
     elif d6 >= 0.0 and d5 <= d6:                                  # vertex c
         v, w = 0.0, 1.0
     elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:                   # edge ab
-        v, w = d1 / (d1 - d3), 0.0
+        v, w = _ratio(d1, d1 - d3), 0.0
     elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:                   # edge ac
-        v, w = 0.0, d2 / (d2 - d6)
+        v, w = 0.0, _ratio(d2, d2 - d6)
     elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:         # edge bc
-        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        w = _ratio(d4 - d3, (d4 - d3) + (d5 - d6))
         v = 1.0 - w
-    else:                                                         # inside the face
+    elif va + vb + vc > 0.0:                                      # inside the face
         den = 1.0 / (va + vb + vc)
         v, w = vb * den, vc * den
+    else:                                                         # degenerate (zero-area) face:
+        return min(apx * apx + apy * apy + apz * apz,             # its nearest corner (its
+                   bpx * bpx + bpy * bpy + bpz * bpz,             # neighbours hold the closer
+                   cpx * cpx + cpy * cpy + cpz * cpz)             # points, if any)
     ex, ey, ez = apx - v * abx - w * acx, apy - v * aby - w * acy, apz - v * abz - w * acz
     return ex * ex + ey * ey + ez * ez
 
@@ -129,11 +141,15 @@ class SurfaceIndex:
     exhaustive ``closest_point``."""
 
     def __init__(self, mesh: trimesh.Trimesh, n_index: int = INDEX_SAMPLES, seed: int = 0) -> None:
-        self.triangles = np.ascontiguousarray(mesh.triangles, np.float64)          # (F, 3, 3)
+        area = mesh.area_faces                                       # (near-)zero-area faces hold no
+        self.kept = np.flatnonzero(area > 1e-10 * area.mean())        # surface and no reliable normal
+        self.triangles = np.ascontiguousarray(mesh.triangles[self.kept], np.float64)   # (F', 3, 3)
         n_f = len(self.triangles)
         pts, face = trimesh.sample.sample_surface(mesh, n_index, seed=seed)
+        position = np.full(len(mesh.faces), -1, np.int64)
+        position[self.kept] = np.arange(n_f)
         corners = self.triangles.reshape(-1, 3)
-        self.face_of = np.concatenate([np.arange(n_f), np.repeat(np.arange(n_f), 3), np.asarray(face)])
+        self.face_of = np.concatenate([np.arange(n_f), np.repeat(np.arange(n_f), 3), position[np.asarray(face)]])
         self.tree = cKDTree(np.concatenate([self.triangles.mean(1), corners, np.asarray(pts)]))
 
     def query(self, points: np.ndarray, k: int = CANDIDATES) -> tuple[np.ndarray, np.ndarray]:
@@ -142,7 +158,8 @@ class SurfaceIndex:
         points = np.ascontiguousarray(points, np.float64)
         _, nn = self.tree.query(points, k=min(k, self.tree.n))
         cand = np.ascontiguousarray(self.face_of[nn.reshape(len(points), -1)])
-        return _nearest_candidate(points, self.triangles, cand)
+        dist, best = _nearest_candidate(points, self.triangles, cand)
+        return dist, self.kept[best]
 
 
 def _check(mesh: trimesh.Trimesh, what: str) -> None:
