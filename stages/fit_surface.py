@@ -25,7 +25,7 @@ from ltcli.errors import LtraceError
 from ltcli.io import exr
 from ltcli.io.images import write_png
 from ltcli.metrics.image import image_metrics
-from ltcli.neus.bounds import hull_occupancy_prior, visual_hull_aabb
+from ltcli.neus.bounds import hull_occupancy_prior, hull_signed_distance, visual_hull_aabb
 from ltcli.neus.config import PRESETS, TrainConfig, preset
 from ltcli.neus.trainer import CHECKPOINT, Trainer
 from ltcli.neus.views import RayBank, ViewRays, render_view
@@ -105,6 +105,20 @@ def build_config(p: dict, train: list[ViewRays], cams, bg: np.ndarray) -> TrainC
     return cfg
 
 
+def _set_hull_prior(trainer: Trainer, cams, train: list[ViewRays]) -> bool:
+    """Start a grid field with a prior grid at the visual hull of the training masks (the sphere
+    when the masks carve nothing); returns whether the hull was used."""
+    field = trainer.model.field
+    if getattr(field, "prior_resolution", 0) <= 0:
+        return False
+    nodes = field.prior_nodes().cpu().numpy().astype(np.float64)
+    sdf = hull_signed_distance(cams, [v.alpha.numpy() for v in train], nodes, field.prior_resolution)
+    if sdf is None:
+        return False
+    field.set_prior(torch.from_numpy(sdf))
+    return True
+
+
 def _resume_dir(ws: Workspace, p: dict, dataset: Artifact) -> Path:
     key = hashlib.sha256(json.dumps([p, dataset.digest], sort_keys=True, default=str).encode()).hexdigest()[:16]
     return ws.root / "surface" / ".resume" / key
@@ -161,6 +175,7 @@ def run(ws: Workspace, params: dict) -> Artifact:
                                                           cfg.field.aabb, cfg.render.occupancy_res))
         trainer = Trainer(cfg, RayBank.from_views(train), val, torch.from_numpy(bg), state_dir,
                           device=device, progress=progress, occupancy_prior=prior)
+        hull = _set_hull_prior(trainer, [v.camera for v in train_v], train)
         if resume and (state_dir / CHECKPOINT).exists():
             trainer.load_checkpoint(state_dir / CHECKPOINT)
         del train
@@ -188,7 +203,7 @@ def run(ws: Workspace, params: dict) -> Artifact:
         run.metrics.update({"iters": result.step, "wall_s": result.wall_s, "cpu_s": result.cpu_s, "early_stopped": result.early_stopped,
                             "best_val_psnr": result.best_val_psnr if np.isfinite(result.best_val_psnr) else None,
                             "inv_s": float(trainer.model.inv_s().detach()), "lipschitz": lip,
-                            "field": cfg.field.kind, "color_loss_on": cfg.color_loss_on,
+                            "field": cfg.field.kind, "hull_prior": hull, "color_loss_on": cfg.color_loss_on,
                             "aabb": [list(cfg.field.aabb[0]), list(cfg.field.aabb[1])],
                             "train_rays": len(trainer.train_rays), "device": str(device),
                             "s_per_iter": result.wall_s / max(result.step, 1)})

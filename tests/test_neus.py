@@ -230,3 +230,26 @@ def test_visual_hull_box_contains_the_sphere_and_is_tight():
     assert all(lo_k > -0.75 for lo_k in lo) and all(hi_k < 0.75 for hi_k in hi)
     ones = [np.ones_like(a) for a in alphas]
     assert visual_hull_aabb(cams, ones, res=16, margin=0.0) == ((-1.0,) * 3, (1.0,) * 3)
+
+
+def test_visual_hull_signed_distance_approximates_the_sphere_and_refuses_uninformative_masks():
+    """The hull of a sphere of radius 0.5 seen by 24 cameras is a slightly larger convex body:
+    its signed distance is negative inside, positive outside, and within ~1.5 node spacings of
+    |x| - 0.5 near the surface; all-one masks carve nothing (None)."""
+    from ltcli.neus.bounds import hull_signed_distance
+    from ltcli.fields.grid import GridField
+
+    cams = scene.cameras(24, 48)
+    alphas = [scene.render(c)[1] for c in cams]
+    field = GridField(torch.tensor([[-0.8] * 3, [0.8] * 3]), (8,), 8, prior_resolution=33)
+    nodes = field.prior_nodes().numpy().astype(np.float64)
+    sdf = hull_signed_distance(cams, alphas, nodes, 33)
+    true = np.linalg.norm(nodes, axis=1) - 0.5
+    h = 1.6 / 32
+    near = np.abs(true) < 0.1
+    assert np.abs(sdf[near] - true[near]).max() < 1.5 * h
+    assert (sdf[true < -0.15] < 0).all() and (sdf[true > 0.15] > 0).all()
+    field.set_prior(torch.from_numpy(sdf))
+    x = torch.from_numpy(nodes[near]).float()
+    assert torch.allclose(field.sdf(x), torch.from_numpy(sdf[near]), atol=1e-5)   # the field is the prior
+    assert hull_signed_distance(cams, [np.ones_like(a) for a in alphas], nodes, 33) is None

@@ -32,6 +32,7 @@ class FieldConfig:
     decoder_width: int = 64
     decoder_layers: int = 2
     coarse_to_fine: float = 0.3
+    prior_resolution: int = 0       # > 0: fixed prior grid (fit-surface sets it from the visual hull)
     # shared
     n_freqs_view: int = 4
     init_radius: float = 0.5
@@ -69,5 +70,5 @@ def build_field(cfg: FieldConfig) -> SurfaceField:
             raise LtraceError(f"field aabb must have max > min on every axis, got {cfg.aabb}")
         return GridField(torch.stack([lo, hi]), cfg.sdf_resolutions, cfg.color_resolution, cfg.color_channels,
                          cfg.decoder_width, cfg.decoder_layers, cfg.n_freqs_view, cfg.init_radius,
-                         cfg.coarse_to_fine)
+                         cfg.coarse_to_fine, cfg.prior_resolution)
     raise LtraceError(f"unknown field kind '{cfg.kind}' (choose from {', '.join(FIELD_KINDS)})")

@@ -1,7 +1,9 @@
 """Fast CPU field: multi-resolution dense grids with analytic trilinear gradients.
 
-Geometry: ``sdf(x) = |x| - r0 + sum_l G_l(u(x))`` — a sphere prior (the grid analogue of the
-MLP's geometric init) plus scalar grids at increasing resolutions (e.g. 32^3, 64^3, 128^3),
+Geometry: ``sdf(x) = |x| - r0 + P(u(x)) + sum_l G_l(u(x))`` — a sphere (the grid analogue of
+the MLP's geometric init), an optional fixed prior grid ``P`` (the visual hull's signed distance
+minus the sphere's, set by :meth:`GridField.set_prior`; zero until then) and trainable scalar
+grids at increasing resolutions (e.g. 32^3, 64^3, 128^3),
 unlocked coarse-to-fine during training (a level starts at zero, so unlocking it does not change
 the field). ``u(x)`` maps the axis-aligned box ``aabb`` (normalized frame, from the scene bounds)
 to the unit cube. The gradient is the exact gradient of the interpolant (see ``trilinear``).
@@ -27,7 +29,7 @@ class GridField(SurfaceField):
     def __init__(self, aabb: torch.Tensor, sdf_resolutions: tuple[int, ...] = (32, 64, 128),
                  color_resolution: int = 96, color_channels: int = 8, decoder_width: int = 64,
                  decoder_layers: int = 2, n_freqs_view: int = 4, init_radius: float = 0.5,
-                 coarse_to_fine: float = 0.3) -> None:
+                 coarse_to_fine: float = 0.3, prior_resolution: int = 0) -> None:
         super().__init__()
         self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
         self.sdf_resolutions = tuple(int(r) for r in sdf_resolutions)
@@ -45,6 +47,26 @@ class GridField(SurfaceField):
         layers.append(nn.Linear(d_in, 3))
         self.decoder = nn.Sequential(*layers)
         self.register_buffer("n_active", torch.tensor(len(self.sdf_resolutions)))
+        self.prior_resolution = int(prior_resolution)
+        self.register_buffer("prior", torch.zeros(max(self.prior_resolution, 0) ** 3, 1))
+
+    def prior_nodes(self) -> torch.Tensor:
+        """World positions (R^3, 3) of the prior grid's nodes (R = ``prior_resolution``), in the
+        flat order ``(ix * R + iy) * R + iz``, node ``i`` at ``u = i / (R - 1)`` of the box."""
+        r = self.prior_resolution
+        t = torch.linspace(0.0, 1.0, r, device=self.aabb.device)
+        u = torch.stack(torch.meshgrid(t, t, t, indexing="ij"), -1).reshape(-1, 3)
+        return self.aabb[0] + u * (self.aabb[1] - self.aabb[0])
+
+    @torch.no_grad()
+    def set_prior(self, sdf_nodes: torch.Tensor) -> None:
+        """Make the field (before its trainable levels) equal ``sdf_nodes`` (R^3,) — signed
+        distances in world units at :meth:`prior_nodes` — interpolated trilinearly inside the box
+        (the sphere term continues it outside)."""
+        x = self.prior_nodes()
+        if sdf_nodes.shape != (x.shape[0],):
+            raise ValueError(f"prior needs {x.shape[0]} node values, got {tuple(sdf_nodes.shape)}")
+        self.prior.copy_((sdf_nodes.to(x) - (x.norm(dim=-1) - self.init_radius))[:, None])
 
     def table_parameters(self) -> list[tuple[nn.Parameter, str, float]]:
         """SDF level l scaled by its voxel size (world units): Adam moves each voxel a ray touches
@@ -74,6 +96,11 @@ class GridField(SurfaceField):
         grad = x / r[:, None] if with_grad else None
         u = self._unit(x)
         scale = 1.0 / (self.aabb[1] - self.aabb[0])
+        if self.prior_resolution > 0:
+            val, g = trilerp(self.prior, self.prior_resolution, u, with_grad=with_grad)
+            sdf = sdf + val[:, 0]
+            if with_grad:
+                grad = grad + g[:, 0, :] * scale
         for level in range(int(self.n_active)):
             val, g = trilerp(self.sdf_levels[level], self.sdf_resolutions[level], u, with_grad=with_grad)
             sdf = sdf + val[:, 0]
@@ -99,23 +126,34 @@ class GridField(SurfaceField):
         return torch.sigmoid(self.decoder(h))
 
     # --------------------------------------------------------------- regularization
-    def smoothness(self, generator: torch.Generator | None = None, n_cells: int = 1 << 15) -> torch.Tensor:
-        """Mean squared forward difference of the active SDF levels, in distance units per voxel,
-        estimated on ``n_cells`` random nodes per level (the whole level when it has fewer).
+    def smoothness(self, generator: torch.Generator | None = None, n_cells: int = 1 << 15,
+                   order: int = 1) -> torch.Tensor:
+        """Mean squared finite difference of the active SDF levels, estimated on ``n_cells``
+        random nodes per level (the whole level when it has fewer).
 
-        A total-variation-like prior on the grids: keeps cells no ray constrains from going
-        noisy. Each level's differences are scaled by its resolution (so the penalty reads as a
-        gradient magnitude squared, comparable across levels)."""
+        ``order`` 1: forward differences scaled by the resolution (a gradient magnitude squared:
+        a total-variation-like prior that keeps cells no ray constrains from going noisy, but also
+        resists every slope the level adds). ``order`` 2: central second differences scaled by
+        the resolution (the change of slope per voxel, squared): zero for any linear field, so it
+        resists voxel-scale noise (slope changes of order 1 per voxel) much more than a smooth
+        shape (slope change = curvature x voxel size). Comparable across levels either way."""
+        if order not in (1, 2):
+            raise ValueError(f"smoothness order must be 1 or 2, got {order}")
         total = self.sdf_levels[0].new_zeros(())
+        lo = order - 1                                   # second differences need both neighbours
         for level in range(int(self.n_active)):
             res = self.sdf_resolutions[level]
             table = self.sdf_levels[level][:, 0]
-            if (res - 1) ** 3 <= n_cells:
-                i = torch.arange(res ** 3, device=table.device).view(res, res, res)[:-1, :-1, :-1].reshape(-1)
+            m = res - order                              # nodes per axis with the stencil inside
+            if m ** 3 <= n_cells:
+                i = torch.arange(res ** 3, device=table.device).view(res, res, res)[lo:lo + m, lo:lo + m, lo:lo + m].reshape(-1)
             else:
-                ijk = torch.randint(res - 1, (n_cells, 3), generator=generator, device=table.device)
+                ijk = lo + torch.randint(m, (n_cells, 3), generator=generator, device=table.device)
                 i = (ijk[:, 0] * res + ijk[:, 1]) * res + ijk[:, 2]
             v = table[i]
-            d = [table[i + step] - v for step in (res * res, res, 1)]
+            if order == 1:
+                d = [table[i + step] - v for step in (res * res, res, 1)]
+            else:
+                d = [table[i + step] + table[i - step] - 2.0 * v for step in (res * res, res, 1)]
             total = total + sum((di * (res - 1)).square().mean() for di in d)
         return total

@@ -54,3 +54,26 @@ def hull_occupancy_prior(cameras: list[Camera], alphas: list[np.ndarray], aabb, 
     if dilate > 0:
         m = binary_dilation(m, structure=np.ones((3, 3, 3), bool), iterations=dilate)
     return m.reshape(-1)
+
+
+def hull_signed_distance(cameras: list[Camera], alphas: list[np.ndarray], nodes: np.ndarray, res: int, *,
+                         threshold: float = 0.05, smooth: float = 1.0, max_fill: float = 0.9) -> np.ndarray | None:
+    """Signed distance (R^3,) float32 to the visual hull at the nodes (R^3, 3) of a regular
+    grid over a box (flat index ``(ix * R + iy) * R + iz``, world units, < 0 inside), from the
+    Euclidean distance transforms of the carved node set, with the zero level half a node
+    spacing out from the last inside node, then Gaussian-smoothed by ``smooth`` node spacings
+    (removes the staircase of a binary hull). None when the masks carve nothing useful: no node
+    inside, or more than ``max_fill`` of the box inside (e.g. masks that are all 1)."""
+    from scipy.ndimage import distance_transform_edt, gaussian_filter
+    inside = visual_hull_mask(cameras, alphas, nodes, threshold=threshold).reshape(res, res, res)
+    fill = float(inside.mean())
+    if fill == 0.0 or fill > max_fill:
+        return None
+    spacing = (nodes.reshape(res, res, res, 3)[-1, -1, -1] - nodes.reshape(res, res, res, 3)[0, 0, 0]) / (res - 1)
+    out = distance_transform_edt(~inside, sampling=spacing)
+    ins = distance_transform_edt(inside, sampling=spacing)
+    half = 0.5 * float(np.mean(spacing))
+    sdf = np.where(inside, -(ins - half), out - half)
+    if smooth > 0:
+        sdf = gaussian_filter(sdf, smooth, mode="nearest")
+    return sdf.reshape(-1).astype(np.float32)
