@@ -7,6 +7,8 @@ import torch
 
 from factorize_oracle import oracle_samples, true_albedo
 from ltcli.factorize.evaluate import light_correlation, light_support
+from ltcli.factorize.light_init import (GAUGE_ALBEDO, GAUGE_QUANTILE, constant_light, implied_albedo,
+                                        intrinsic_light)
 from ltcli.factorize.losses import light_tv, linear_to_srgb_t
 from ltcli.factorize.models import ALBEDO_MAX, ALBEDO_MIN, GGXSpec, LightParam
 from ltcli.factorize.train import FactorizeConfig, fit, predict
@@ -42,23 +44,47 @@ def test_known_light_recovers_albedo_exactly(scene):
 
 def test_joint_factorization_recovers_albedo_and_light(scene):
     """Albedo and light together. Albedo x light is ambiguous up to a per-channel scale (hence
-    the aligned PSNR) and, beyond it, up to what the smoothness prior rules out: with the
-    paper's weights (0.005, jitter 0.01) this scene gives ~20 dB, with albedo smoothness 0.05 and
-    jitter 0.05 (scene units) ~37 dB (measured, 2 seeds). The light is pinned only through
-    cosine-weighted, shadowed sums, so its texel-level correlation is ~0.65 (stated: >= 0.5),
-    against ~0 for a constant or random light."""
+    the aligned PSNR) and, beyond it, up to what the smoothness prior rules out. The lambert
+    default takes the light whose implied albedo is smoothest (``intrinsic_light``) and keeps
+    it: with the paper's weights this scene gives ~38 dB aligned, light correlation ~0.98
+    (measured; the old constant start with a moving light gave ~20 dB / 0.45 with these
+    weights, ~37 dB / 0.65 with albedo smoothness 0.05 and jitter 0.05)."""
     samples, light = scene
-    cfg = FactorizeConfig(brdf="lambert", iters=300, rays=512, albedo_smooth=0.05, jitter_std=0.05)
-    res = fit(samples, GRID, cfg)
+    res = fit(samples, GRID, FactorizeConfig(brdf="lambert", iters=300, rays=512))
     out = predict(res.model, samples)
     truth = true_albedo(samples.points)
     al = align_per_channel([out["albedo"][:, None].numpy()], [truth[:, None].numpy()], [None])
-    assert psnr(al.aligned[0], truth[:, None].numpy()) >= 30.0
-    assert _psnr(out["rgb"], samples.rgb) >= 33.0
+    assert psnr(al.aligned[0], truth[:, None].numpy()) >= 33.0
+    assert _psnr(out["rgb"], samples.rgb) >= 45.0
     learned = res.model.light().detach()
     assert (learned >= 0).all()
-    assert light_correlation(learned, light, light_support(samples, GRID)) >= 0.5
+    assert light_correlation(learned, light, light_support(samples, GRID)) >= 0.9
     assert res.history["rgb"][-1] < 0.05 * res.history["rgb"][0]
+
+
+def test_intrinsic_light_makes_the_implied_albedo_smooth(scene):
+    """The intrinsic light alone (no network): its implied albedo pi rgb / E_L is ~38 dB from
+    the truth after alignment against ~19 dB for the constant light (measured, seeds 0 and 1;
+    the true light's is exact), its 99th percentile sits at the gauge value 0.7, and the
+    lambert default keeps exactly this light while ggx starts constant and moves it."""
+    samples, light = scene
+    idx = torch.arange(len(samples))
+    truth = true_albedo(samples.points)[:, None].numpy()
+
+    def aligned(a: torch.Tensor) -> float:
+        return psnr(align_per_channel([a[:, None].numpy()], [truth], [None]).aligned[0], truth)
+
+    learned = intrinsic_light(samples, GRID)
+    implied = implied_albedo(samples, GRID, learned, idx)
+    assert aligned(implied) >= 33.0
+    assert aligned(implied_albedo(samples, GRID, torch.full_like(light, constant_light(samples, GRID)), idx)) <= 25.0
+    assert light_correlation(learned, light, light_support(samples, GRID)) >= 0.9
+    torch.testing.assert_close(torch.quantile(implied, GAUGE_QUANTILE, dim=0), torch.full((3,), GAUGE_ALBEDO),
+                               atol=0.02, rtol=0)
+    kept = fit(samples, GRID, FactorizeConfig(brdf="lambert", iters=2, rays=64))
+    torch.testing.assert_close(kept.model.light().detach(), learned)
+    moved = fit(samples, GRID, FactorizeConfig(brdf="ggx", iters=2, rays=64))
+    assert moved.model.light().detach().std(0).max() > 0      # left the constant start
 
 
 def test_albedo_range_and_light_projection():

@@ -8,8 +8,8 @@
   level f0 in [0, 1], Schlick Fresnel, from a 4 x 128 MLP), ``latent`` (k = 3: the material
   latent MLP, 4 x 128, Softplus(beta=1), into the frozen BRDF prior).
 - ``LightParam``: the H x W x 3 environment light (linear RGB radiance), a free tensor kept
-  non-negative by projection after every optimizer step (``project``), NeRFactor's clip,
-  initialized to a constant (``fit`` matches it to the observed brightness).
+  non-negative by projection after every optimizer step (``project``), NeRFactor's clip;
+  ``fit`` sets its start (``ltcli.factorize.train``: the intrinsic light or a constant).
 Points x are in the normalized scene frame (inside the unit sphere).
 """
 
@@ -50,6 +50,13 @@ class AlbedoNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return ALBEDO_MIN + (ALBEDO_MAX - ALBEDO_MIN) * torch.sigmoid(self.net(x))
+
+    @torch.no_grad()
+    def start_at(self, albedo: torch.Tensor) -> None:
+        """Set the head bias so that a zero hidden output maps to ``albedo`` (3,) linear RGB
+        (clamped 1 % inside the range)."""
+        u = ((albedo - ALBEDO_MIN) / (ALBEDO_MAX - ALBEDO_MIN)).clamp(0.01, 0.99)
+        self.net.mlp.head.bias.copy_(torch.logit(u))
 
 
 class LambertSpec(nn.Module):

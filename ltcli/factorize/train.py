@@ -6,14 +6,25 @@ Rendered radiance at a surface sample (x, n, wo, V):
     sRGB MSE(rgb, observed) + w_albedo * L1(albedo(x), albedo(x + s eps))
                             + w_brdf * L1(params(x), params(x + s eps)) + w_tv * TV(light)
 with eps ~ N(0, I_3), s = ``jitter_std`` (scene units): the *point* is jittered, x + s eps.
-The light starts as the constant that renders the observed mean brightness with albedo 0.4
-and no specular (``initial_light``), and moves with ``light_lr_scale`` x the network lr: Adam
-steps are ~lr in parameter units, and an HDR light (a sun 10-100x the sky) would otherwise
-need thousands of steps to grow (measured on the oracle scene in the tests).
+The light starts (``light_init``) at ``intrinsic``, the light whose implied albedo pi rgb / E_L
+is smoothest (``ltcli.factorize.light_init``: the smoothness prior with the albedo profiled
+out; a Lambertian model's own prior, so the default for ``lambert``), or at ``constant``, the
+constant that renders the observed mean brightness with albedo 0.4 and no specular (the
+default for ``ggx`` / ``latent``: the Lambertian intrinsic solve would leave their highlights
+to the albedo). It then moves with ``light_lr_scale`` x the network lr: by default 0 from the
+intrinsic light, since on the blocks oracle every joint light update tried drifted it toward a
+constant and cost albedo PSNR (30.0 dB aligned with the light kept; optimized: 26.2 dB at lr
+scale 10, 26.7 dB at scale 1 after a 30 % warm-up with it kept, 26.8 dB adding a
+scale-invariant log-albedo smoothness: the free light fits the images' footprint and noise
+residue instead), and 10 from the constant one (Adam steps are ~lr in parameter units; an HDR
+light would otherwise need thousands of steps to grow). From the intrinsic light the albedo
+net starts at the median albedo that light implies (``AlbedoNet.start_at``: the light's gauge
+puts the brightest albedos near the top of the range, and from the default 0.415 the sigmoid
+saturated at 0.8 within 60 steps on the stage test's sphere).
 Weights: ``paper`` (the L-Tracing code's surfactor.yaml: 0.005 / 0.002 / 5e-6, jitter 0.01)
 or ``nerfactor`` (nerfactor.ini: 0.01 / 0.01 / 5e-6, jitter 0.01). Adam at a constant lr for all
-networks and the light (supplementary §3.2: 5e-3); the light is projected onto L >= 0 after
-each step. Presets: ``paper`` = 5000 iterations x 2048 rays; ``fast`` = 1500 x 1024 (CPU).
+networks (supplementary §3.2: 5e-3); a moving light is projected onto L >= 0 after each step.
+Presets: ``paper`` = 5000 iterations x 2048 rays; ``fast`` = 1500 x 1024 (CPU).
 """
 
 from __future__ import annotations
@@ -26,6 +37,7 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
+from ltcli.factorize.light_init import constant_light, implied_albedo, intrinsic_light
 from ltcli.factorize.losses import light_tv, rgb_loss, smooth_loss
 from ltcli.factorize.models import AlbedoNet, LightParam, make_spec
 from ltcli.factorize.samples import SurfaceSamples
@@ -44,6 +56,7 @@ class LossWeights:
 
 LOSS_WEIGHTS = {"paper": LossWeights(0.005, 0.002, 5e-6, 0.01),
                 "nerfactor": LossWeights(0.01, 0.01, 5e-6, 0.01)}
+LIGHT_INITS = ("intrinsic", "constant")
 PRESETS = {"paper": {"iters": 5000, "rays": 2048}, "fast": {"iters": 1500, "rays": 1024}}
 
 
@@ -53,14 +66,29 @@ class FactorizeConfig:
     iters: int = 1500
     rays: int = 1024
     lr: float = 5e-3
-    light_lr_scale: float = 10.0
+    light_lr_scale: float | None = None      # None: ``moving_light_lr_scale()`` (module docstring)
     weights: str = "paper"
     albedo_smooth: float | None = None      # None: from ``weights``
     brdf_smooth: float | None = None
     light_tv: float | None = None
     jitter_std: float | None = None
+    light_init: str | None = None            # None: ``start_light()``
     seed: int = 0
     device: str = "cpu"
+
+    def start_light(self) -> str:
+        """``light_init`` or by default ``intrinsic`` for ``lambert`` (the intrinsic solve is a
+        Lambertian model's own prior), ``constant`` for the specular models."""
+        if self.light_init is not None:
+            return self.light_init
+        return "intrinsic" if self.brdf == "lambert" else "constant"
+
+    def moving_light_lr_scale(self) -> float:
+        """``light_lr_scale`` or by default 0 (the light stays at its start) from the
+        ``intrinsic`` light, 10 from the ``constant`` one."""
+        if self.light_lr_scale is not None:
+            return self.light_lr_scale
+        return 0.0 if self.start_light() == "intrinsic" else 10.0
 
     def loss_weights(self) -> LossWeights:
         """The ``weights`` table entry with any explicit override applied."""
@@ -128,13 +156,13 @@ def _batch(samples: SurfaceSamples, idx: torch.Tensor, device: str) -> tuple[tor
             samples.visibility(idx).to(device), samples.rgb[idx].to(device))
 
 
-def initial_light(samples: SurfaceSamples, grid: LightGrid, albedo: float = 0.4) -> float:
-    """Constant light c with mean over samples of c (albedo/pi) sum_k V cos dOmega = mean rgb."""
-    dirs, dw = grid_tensors(grid)
-    step = max(1, len(samples) // 20000)
-    idx = torch.arange(0, len(samples), step)
-    irr = (((samples.normals[idx] @ dirs.T).clamp_min(0) * samples.visibility(idx)) * dw).sum(1).mean()
-    return float(samples.rgb[idx].mean() / (albedo / math.pi * irr.clamp_min(1e-8)))
+def initial_light(samples: SurfaceSamples, grid: LightGrid, kind: str, seed: int = 0) -> torch.Tensor:
+    """The light (L, 3) linear RGB a fit starts from (``kind`` in ``LIGHT_INITS``)."""
+    if kind == "intrinsic":
+        return intrinsic_light(samples, grid, seed=seed)
+    if kind == "constant":
+        return torch.full((grid.n, 3), constant_light(samples, grid))
+    raise ValueError(f"unknown light init {kind!r} ({', '.join(LIGHT_INITS)})")
 
 
 def fit(samples: SurfaceSamples, grid: LightGrid, config: FactorizeConfig, prior: BRDFPrior | None = None,
@@ -152,17 +180,22 @@ def fit(samples: SurfaceSamples, grid: LightGrid, config: FactorizeConfig, prior
     w = config.loss_weights()
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
-    model = Factorizer(grid, config.brdf, prior, initial_light(samples, grid)).to(config.device)
+    model = Factorizer(grid, config.brdf, prior).to(config.device)
     nets = [p for name, p in model.named_parameters() if p.requires_grad and not name.startswith("light.")]
     groups = [{"params": nets, "lr": config.lr}]
-    if fixed_light is None:
-        groups.append({"params": list(model.light.parameters()), "lr": config.lr * config.light_lr_scale})
-    else:
-        if fixed_light.shape != (grid.n, 3):
-            raise ValueError(f"fixed light must be ({grid.n}, 3), got {tuple(fixed_light.shape)}")
-        with torch.no_grad():
-            model.light.value.copy_(fixed_light)
-        model.light.value.requires_grad_(False)
+    light0 = fixed_light
+    if light0 is None:
+        light0 = initial_light(samples, grid, config.start_light(), config.seed)
+        if config.start_light() == "intrinsic":     # the albedo starts at the median the light implies
+            probe = torch.arange(0, len(samples), max(1, len(samples) // 16384))
+            model.albedo.start_at(implied_albedo(samples, grid, light0, probe).median(0).values.to(config.device))
+        if config.moving_light_lr_scale() > 0:
+            groups.append({"params": list(model.light.parameters()), "lr": config.lr * config.moving_light_lr_scale()})
+    elif light0.shape != (grid.n, 3):
+        raise ValueError(f"fixed light must be ({grid.n}, 3), got {tuple(light0.shape)}")
+    with torch.no_grad():
+        model.light.value.copy_(light0)
+    model.light.value.requires_grad_(len(groups) > 1)
     opt = torch.optim.Adam(groups)
     hist: dict[str, list[float]] = {"loss": [], "rgb": []}
     t0 = time.perf_counter()
