@@ -4,8 +4,10 @@ Each step's 8 trilinear loads depend on the previous step, so every thread keeps
 independent rays in flight and refills a lane as soon as its ray finishes (FEASIBILITY-KERNELS.md:
 5.6 -> 9.7 M rays/s). The lanes step in lockstep: one vector lookup for all of them
 (``_lookup_lanes``: LLVM vector code with masked gathers, which Numba does not generate by
-itself), then the scalar per-lane decisions. With the vector lookup, wider is faster: CPU time per
-pass 8 -> 16 -> 32 lanes -13..-21 % -> -30 % (64: as 32), measured on blocks/glossy at load ~4.5.
+itself), then one vector update of every lane's march state and status (``_step_lanes``); only the
+pair setup (refill) and the output writes are scalar. With the vector lookup, wider is faster:
+CPU time per pass 8 -> 16 -> 32 lanes -13..-21 % -> -30 % (64: as 32); the vector decisions take
+another 11-15 % off (blocks/glossy, load 2.4-4.8).
 The scalar ``_lookup`` (camera rays, f at the points) compiles to straight-line code: no libm
 ``floorf`` calls (truncation of the non-negative grid coordinate instead) and unsigned flat indices
 (no negative-index fix-ups). Arithmetic is float32
@@ -161,6 +163,72 @@ def _lookup_lanes(typingctx, gf, res, bound, scale, rm1, rm2, px, py, pz, wx, wy
     return sig, codegen
 
 
+_VS = ir.VectorType(ir.IntType(32), LANES)
+
+
+@intrinsic
+def _step_lanes(typingctx, fo, rr, wr, fp, sp, fl, rl, cs, sl, hm, ns, bud, stv, converge, eps, offset, lip, radius,
+                omd, tail):
+    """One step of every lane's march decision, as LLVM vector code (the masked rules of
+    ``ltcli.tracing.ltrace_torch``, same float32 operations in the same order): from f = fo (LANES,), update
+    the lane state rr (r), wr, fp, sp, fl, rl, hm (float32) and ns, bud (int32) in place and write each
+    lane's status code (0: still marching) to stv (int32)."""
+    sig = types.void(fo, rr, wr, fp, sp, fl, rl, cs, sl, hm, ns, bud, stv, converge, eps, offset, lip, radius,
+                     omd, tail)
+
+    def codegen(context, builder, signature, args):
+        def ptr(i: int, vt: ir.VectorType) -> ir.Value:
+            arr = context.make_array(signature.args[i])(context, builder, args[i])
+            return builder.bitcast(arr.data, vt.as_pointer())
+
+        ld = {i: builder.load(ptr(i, _VS if i in (10, 11) else _VF), align=4) for i in range(12)}
+        fo_, r, w, fpv, spv, flv, rlv, csv, slv, hmv, nsv, budv = (ld[i] for i in range(12))
+        cv = args[13] if args[13].type == ir.IntType(1) else builder.trunc(args[13], ir.IntType(1))
+        conv = _splat(builder, cv, ir.VectorType(ir.IntType(1), LANES))
+        eps_, off, lip_, rad, omd_ = (_splat(builder, args[i], _VF) for i in (14, 15, 16, 17, 18))
+        tl = builder.trunc(args[19], ir.IntType(32))
+        tail_pos = builder.icmp_signed(">", tl, ir.Constant(ir.IntType(32), 0))
+        tailf = _splat(builder, builder.sitofp(tl, ir.FloatType()), _VF)
+        tail1 = _splat(builder, builder.add(tl, ir.Constant(ir.IntType(32), 1)), _VS)
+        tail_ok = _splat(builder, tail_pos, ir.VectorType(ir.IntType(1), LANES))
+        one_f, zero_f = ir.Constant(_VF, [1.0] * LANES), ir.Constant(_VF, [0.0] * LANES)
+        si = lambda v: ir.Constant(_VS, [v] * LANES)  # noqa: E731
+        fc = builder.fcmp_ordered
+        band, bor, bnot, sel = builder.and_, builder.or_, builder.not_, builder.select
+
+        f = builder.fdiv(fo_, lip_)
+        nsv = builder.add(nsv, si(1))
+        fail = band(fc(">", w, one_f), fc("<", builder.fadd(f, fpv), spv))
+        valid = bnot(fail)
+        hit = band(valid, band(conv, fc("<", f, eps_)))
+        own = bor(fc("<=", r, rad), fc(">=", f, builder.fsub(builder.fmul(builder.fmul(omd_, r), csv), slv)))
+        arrive = band(valid, band(bnot(hit), fc("<=", builder.fsub(r, f), off)))
+        st = sel(hit, sel(own, si(2), si(3)), sel(arrive, si(1), si(0)))
+        wf = builder.fmul(w, f)
+        step = sel(valid, sel(fc(">", hmv, wf), hmv, wf), builder.fmul(spv, builder.fsub(one_f, w)))
+        st0 = builder.icmp_signed("==", st, si(0))
+        t4 = band(valid, band(st0, band(fc(">", hmv, zero_f), fc("<=", builder.fsub(r, step), off))))
+        st = sel(t4, si(4), st)
+        flv = sel(valid, f, flv)
+        rlv = sel(valid, r, rlv)
+        rnew = builder.fsub(r, step)
+        w = sel(fail, one_f, w)
+        out = band(builder.icmp_signed("==", st, si(0)), builder.icmp_signed(">=", nsv, budv))
+        ok = bor(fc("<=", rlv, rad), fc(">=", flv, builder.fsub(builder.fmul(builder.fmul(omd_, rlv), csv), slv)))
+        enter = band(band(out, conv), band(bnot(ok), band(tail_ok, fc("==", hmv, zero_f))))
+        st = sel(band(band(out, conv), ok), si(4), st)
+        st = sel(band(out, bnot(bor(band(conv, ok), enter))), si(5), st)
+        hmv = sel(enter, builder.fdiv(rnew, tailf), hmv)
+        budv = sel(enter, builder.add(budv, tail1), budv)
+        for i, v in ((1, rnew), (2, w), (3, f), (4, step), (5, flv), (6, rlv), (9, hmv)):
+            builder.store(v, ptr(i, _VF), align=4)
+        for i, v in ((10, nsv), (11, budv), (12, st)):
+            builder.store(v, ptr(i, _VS), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @njit(inline="always", cache=True)
 def _setup(pts, nrm, dirs, fx, p, q, start, r2, box, adaptive, iters, cap, radius):
     """Per-ray setup of pair (p, q), as ``ltcli.tracing.pairs.make_pairs`` (float64, same order).
@@ -231,6 +299,7 @@ def _march_kernel(gf, res, bound, scale, rm1, rm2, pts, nrm, dirs, fx, start, r2
         ns = np.zeros(LANES, np.int32)
         hm = np.zeros(LANES, np.float32)  # tail check: minimum step (0: not in the tail)
         fo = np.zeros(LANES, np.float32)
+        stv = np.zeros(LANES, np.int32)
         while True:
             busy = False
             for j in range(LANES):
@@ -259,43 +328,12 @@ def _march_kernel(gf, res, bound, scale, rm1, rm2, pts, nrm, dirs, fx, start, r2
             if not busy:
                 break
             _lookup_lanes(gf, res, bound, scale, rm1, rm2, px0, py0, pz0, wx, wy, wz, rr, fo)  # idle lanes: ignored
+            _step_lanes(fo, rr, wr, fp, sp, fl, rl, cs, sl, hm, ns, bud, stv, converge, eps, offset, lip, radius, omd,
+                        tail)
             for j in range(LANES):
-                if not act[j]:
-                    continue
-                k = lk[j]
-                r = rr[j]
-                f = fo[j]
-                if lip != _F1:
-                    f = f / lip
-                ns[j] += 1
-                w = wr[j]
-                st = 0
-                if w > _F1 and f + fp[j] < sp[j]:
-                    step = sp[j] * (_F1 - w)
-                    wr[j] = _F1
-                else:
-                    if converge and f < eps:
-                        st = 2 if (r <= radius or f >= (omd * r) * cs[j] - sl[j]) else 3
-                    elif r - f <= offset:
-                        st = 1
-                    step = max(w * f, hm[j])
-                    if st == 0 and hm[j] > _F0 and r - step <= offset:
-                        st = 4
-                    fl[j] = f
-                    rl[j] = r
-                rr[j] = r - step
-                fp[j] = f
-                sp[j] = step
-                if st == 0 and ns[j] >= bud[j]:
-                    if converge and (rl[j] <= radius or fl[j] >= (omd * rl[j]) * cs[j] - sl[j]):
-                        st = 4
-                    elif converge and tail > 0 and hm[j] == _F0:  # final check of the remaining segment
-                        hm[j] = rr[j] / np.float32(tail)
-                        bud[j] += tail + 1
-                    else:
-                        st = 5
-                if st != 0:
-                    status[k // n_l, k % n_l] = st
+                if act[j] and stv[j] != 0:
+                    k = lk[j]
+                    status[k // n_l, k % n_l] = stv[j]
                     steps[k // n_l, k % n_l] = ns[j]
                     act[j] = False
 
