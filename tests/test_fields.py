@@ -175,21 +175,16 @@ def test_trilinear_numba_and_torch_backends_agree():
     assert torch.allclose(a[0], b[0], atol=1e-12) and torch.allclose(a[1], b[1], atol=1e-10)
 
 
-def test_grid_smoothness_closed_forms_for_linear_and_quadratic_levels():
-    """First order: a level T = a * x (x the node's world coordinate, box [-1, 1]) scores
-    a^2 * h^2 * (R-1)^2 = (2a)^2 per axis it varies on; second order: zero for it, and for
-    T = b * x^2 the slope change per voxel b * 2h^2 * (R-1) = 8b / (R-1), squared, exactly."""
+
+def test_grid_smoothness_closed_form_for_a_linear_level():
+    """A level T = a * x (node world coordinate x, box [-1, 1]) scores its slope squared, (2a)^2
+    in the unit-cube coordinates the differences are scaled to, on the whole level and on any
+    random subset of cells alike."""
     from ltcli.fields.grid import GridField
 
-    res, a, b = 17, 0.3, 0.2
+    res, a = 17, 0.3
     field = GridField(torch.tensor([[-1.0] * 3, [1.0] * 3]), (res,), 8)
     x = torch.linspace(-1.0, 1.0, res).view(res, 1, 1).expand(res, res, res).reshape(-1, 1)
     field.sdf_levels[0].data.copy_(a * x)
-    assert float(field.smoothness(order=1)) == pytest.approx((2 * a) ** 2, rel=1e-5)
-    assert float(field.smoothness(order=2)) == pytest.approx(0.0, abs=1e-9)
-    field.sdf_levels[0].data.copy_(b * x * x)
-    assert float(field.smoothness(order=2)) == pytest.approx((8 * b / (res - 1)) ** 2, rel=1e-4)
-    sampled = field.smoothness(torch.Generator().manual_seed(0), n_cells=64, order=2)
-    assert float(sampled) == pytest.approx((8 * b / (res - 1)) ** 2, rel=1e-4)   # constant: any sample is exact
-    with pytest.raises(ValueError):
-        field.smoothness(order=3)
+    assert float(field.smoothness()) == pytest.approx((2 * a) ** 2, rel=1e-5)
+    assert float(field.smoothness(torch.Generator().manual_seed(0), n_cells=64)) == pytest.approx((2 * a) ** 2, rel=1e-5)

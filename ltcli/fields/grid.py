@@ -126,34 +126,23 @@ class GridField(SurfaceField):
         return torch.sigmoid(self.decoder(h))
 
     # --------------------------------------------------------------- regularization
-    def smoothness(self, generator: torch.Generator | None = None, n_cells: int = 1 << 15,
-                   order: int = 1) -> torch.Tensor:
-        """Mean squared finite difference of the active SDF levels, estimated on ``n_cells``
-        random nodes per level (the whole level when it has fewer).
+    def smoothness(self, generator: torch.Generator | None = None, n_cells: int = 1 << 15) -> torch.Tensor:
+        """Mean squared forward difference of the active SDF levels, in distance units per voxel,
+        estimated on ``n_cells`` random nodes per level (the whole level when it has fewer).
 
-        ``order`` 1: forward differences scaled by the resolution (a gradient magnitude squared:
-        a total-variation-like prior that keeps cells no ray constrains from going noisy, but also
-        resists every slope the level adds). ``order`` 2: central second differences scaled by
-        the resolution (the change of slope per voxel, squared): zero for any linear field, so it
-        resists voxel-scale noise (slope changes of order 1 per voxel) much more than a smooth
-        shape (slope change = curvature x voxel size). Comparable across levels either way."""
-        if order not in (1, 2):
-            raise ValueError(f"smoothness order must be 1 or 2, got {order}")
+        A total-variation-like prior on the grids: keeps cells no ray constrains from going
+        noisy. Each level's differences are scaled by its resolution (so the penalty reads as a
+        gradient magnitude squared, comparable across levels)."""
         total = self.sdf_levels[0].new_zeros(())
-        lo = order - 1                                   # second differences need both neighbours
         for level in range(int(self.n_active)):
             res = self.sdf_resolutions[level]
             table = self.sdf_levels[level][:, 0]
-            m = res - order                              # nodes per axis with the stencil inside
-            if m ** 3 <= n_cells:
-                i = torch.arange(res ** 3, device=table.device).view(res, res, res)[lo:lo + m, lo:lo + m, lo:lo + m].reshape(-1)
+            if (res - 1) ** 3 <= n_cells:
+                i = torch.arange(res ** 3, device=table.device).view(res, res, res)[:-1, :-1, :-1].reshape(-1)
             else:
-                ijk = lo + torch.randint(m, (n_cells, 3), generator=generator, device=table.device)
+                ijk = torch.randint(res - 1, (n_cells, 3), generator=generator, device=table.device)
                 i = (ijk[:, 0] * res + ijk[:, 1]) * res + ijk[:, 2]
             v = table[i]
-            if order == 1:
-                d = [table[i + step] - v for step in (res * res, res, 1)]
-            else:
-                d = [table[i + step] + table[i - step] - 2.0 * v for step in (res * res, res, 1)]
+            d = [table[i + step] - v for step in (res * res, res, 1)]
             total = total + sum((di * (res - 1)).square().mean() for di in d)
         return total

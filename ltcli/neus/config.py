@@ -35,7 +35,6 @@ class TrainConfig:
     eikonal_random_points: int = 0            # extra uniform points in the box for the eikonal term
     mask_weight: float = 0.1
     smooth_weight: float = 0.0                # grid smoothness prior (grid fields only)
-    smooth_order: int = 1                     # ... on first (slope) or second (slope change) differences
     color_loss_on: str = "all"                # "all" pixels (composited on the background) | "mask"
     loss_space: str = "linear"                # color loss on "linear" radiance or "srgb"-encoded (as scored)
     occ_every: int = 16                       # occupancy grid (render.occupancy_res > 0): refresh period
@@ -75,10 +74,13 @@ def preset(name: str) -> TrainConfig:
         # lr_sdf 1.0, smooth_weight 0.05, mask_weight 1.0 (was 0.1, 1e-3, 0.1): blocks 64x64, 40 views,
         # 300 steps: test PSNR 17.95 -> 24.34 dB, Chamfer 5.1 -> 1.9 % of the diameter, NC 0.56 -> 0.66
         # (`ltrace run builtin:blocks?views=40&res=64 --until extract-mesh --set fit-surface.iters=300`)
-        return TrainConfig(preset="fast", iters=3000, batch_rays=512, lr=5e-3, lr_grid=2e-2, lr_sdf=1.0,
+        # visual-hull prior (field.prior_resolution 96) with lr_sdf 0.3: blocks, 100 views at 128x128,
+        # 1500 steps: test PSNR 32.09 dB, Chamfer 1.08 %, NC 0.859 (hull with lr_sdf 1.0: 28.90 dB,
+        # 0.955 %, 0.777); at 64x64 / 40 views / 300 steps without the hull: 24.34 dB, 1.94 %, 0.659
+        return TrainConfig(preset="fast", iters=3000, batch_rays=512, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048,
                            smooth_weight=0.05, mask_weight=1.0,
-                           ckpt_every=100, field=FieldConfig(kind="grid"),
+                           ckpt_every=100, field=FieldConfig(kind="grid", prior_resolution=96),
                            render=RenderConfig(n_samples=48, n_importance=48, up_sample_steps=3))
     if name == "paper":
         return TrainConfig(preset="paper", iters=150_000, batch_rays=1024, lr=5e-4, lr_grid=5e-4, lr_sdf=5e-4,

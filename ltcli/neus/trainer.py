@@ -161,7 +161,7 @@ class Trainer:
             loss = loss + cfg.mask_weight * mask_loss
             terms["mask"] = float(mask_loss.detach())
         if cfg.smooth_weight > 0 and hasattr(self.model.field, "smoothness"):
-            sm = self.model.field.smoothness(self.gen, order=cfg.smooth_order)
+            sm = self.model.field.smoothness(self.gen)
             loss = loss + cfg.smooth_weight * sm
             terms["smooth"] = float(sm.detach())
         self.optim.zero_grad(set_to_none=True)
