@@ -806,11 +806,11 @@ def eval_chain_cmd(
                                         "+ /eval); reruns are cache hits."),
     quick: bool = typer.Option(False, "--quick", help="Smoke-test sizes: one tiny scene, tiny lego (well under a minute)."),
     scenes: Optional[str] = typer.Option(None, "--scenes", help="Built-in scenes, comma-separated (default blocks,thin,glossy)."),
-    views: Optional[int] = typer.Option(None, "--views", min=1, help="Train views per built-in scene [24]."),
+    views: Optional[int] = typer.Option(None, "--views", min=1, help="Train views per built-in scene [40]."),
     eval_views: Optional[int] = typer.Option(None, "--eval-views", min=1, help="Val and test views each [2]."),
     res: Optional[int] = typer.Option(None, "--res", min=8, help="Built-in image size, px [64]."),
     spp: Optional[int] = typer.Option(None, "--spp", min=1, help="Mitsuba samples per pixel, a power of 4 [16]."),
-    surface_iters: Optional[int] = typer.Option(None, "--surface-iters", min=1, help="NeuS steps, fast preset [400]."),
+    surface_iters: Optional[int] = typer.Option(None, "--surface-iters", min=1, help="NeuS steps, fast preset [800]."),
     mesh_res: Optional[int] = typer.Option(None, "--mesh-res", min=8, help="Marching-cubes resolution [96]."),
     grid_res: Optional[int] = typer.Option(None, "--grid-res", min=8, help="Saved SDF grid resolution [64]."),
     vis_every: Optional[int] = typer.Option(None, "--vis-every", min=1, help="Visibility (and so factorize) on "

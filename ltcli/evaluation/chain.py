@@ -64,11 +64,11 @@ class ChainSize:
     views, ``lego_iters`` steps, ``lego_test_views`` test views scored."""
 
     scenes: tuple[str, ...] = BUILTIN_SCENES
-    views: int = 24
+    views: int = 40
     eval_views: int = 2
     res: int = 64
     spp: int = 16
-    surface_iters: int = 400
+    surface_iters: int = 800
     mesh_res: int = 96
     grid_res: int = 64
     vis_every: int = 6
