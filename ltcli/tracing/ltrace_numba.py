@@ -303,6 +303,11 @@ def _march_kernel(gf, res, bound, scale, rm1, rm2, pts, nrm, dirs, fx, start, r2
         while True:
             busy = False
             for j in range(LANES):
+                if act[j] and stv[j] != 0:  # the lane's ray finished in the last step
+                    k = lk[j]
+                    status[k // n_l, k % n_l] = stv[j]
+                    steps[k // n_l, k % n_l] = ns[j]
+                    act[j] = False
                 while not act[j] and nxt < k1:  # (re)fill an idle lane with the next front-facing pair
                     k = nxt
                     nxt += 1
@@ -330,12 +335,6 @@ def _march_kernel(gf, res, bound, scale, rm1, rm2, pts, nrm, dirs, fx, start, r2
             _lookup_lanes(gf, res, bound, scale, rm1, rm2, px0, py0, pz0, wx, wy, wz, rr, fo)  # idle lanes: ignored
             _step_lanes(fo, rr, wr, fp, sp, fl, rl, cs, sl, hm, ns, bud, stv, converge, eps, offset, lip, radius, omd,
                         tail)
-            for j in range(LANES):
-                if act[j] and stv[j] != 0:
-                    k = lk[j]
-                    status[k // n_l, k % n_l] = stv[j]
-                    steps[k // n_l, k % n_l] = ns[j]
-                    act[j] = False
 
 
 def march_numba(grid: GridSDF, points: np.ndarray, normals: np.ndarray, dirs: np.ndarray, fx: np.ndarray,
