@@ -18,6 +18,8 @@ Metrics: brdf_model, wall_s, s_per_iter, samples_train, samples_val, light_grid,
 albedo_psnr_aligned (per-channel least squares over all val views, ``ltcli.metrics.image``) and
 light_corr (``ltcli.factorize.evaluate.light_correlation`` over the supported texels);
 visibility_online, online_vis_s and online_vis_s_per_iter (seconds tracing batches).
+Param ``light_init`` (intrinsic | constant; None: intrinsic for lambert, constant for ggx /
+latent, ``ltcli.factorize.train``) is stored, so factors made before it existed are no cache hits.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ from ltcli.factorize.models import BRDF_KINDS
 from ltcli.factorize.online import ONLINE_METHODS, OnlineVisibility
 from ltcli.factorize.samples import SurfaceSamples
 from ltcli.factorize.select import select_model
-from ltcli.factorize.train import LOSS_WEIGHTS, PRESETS, FactorizeConfig, Factorizer, fit, predict
+from ltcli.factorize.train import LIGHT_INITS, LOSS_WEIGHTS, PRESETS, FactorizeConfig, Factorizer, fit, predict
 from ltcli.io import exr
 from ltcli.io.images import write_png
 from ltcli.lights import LightGrid
@@ -58,7 +60,8 @@ from ltcli.workspace import Artifact, Workspace
 
 DEFAULTS: dict[str, Any] = {"brdf": "ggx", "preset": "fast", "iters": None, "rays": None, "weights": "paper",
                             "albedo_smooth": None, "brdf_smooth": None, "jitter": None, "prior": None,
-                            "visibility_online": None, "online_backend": "auto", "seed": 0, "device": None, "from": None, "dataset": None}
+                            "visibility_online": None, "online_backend": "auto", "light_init": None, "seed": 0, "device": None,
+                            "from": None, "dataset": None}
 VAL_FRACTION = 0.05
 
 
@@ -75,6 +78,8 @@ def _params(params: dict) -> dict:
         raise LtraceError(f"--visibility-online must be one of {', '.join(ONLINE_METHODS)}; got {p['visibility_online']!r}")
     if p["online_backend"] not in BACKENDS:
         raise LtraceError(f"--online-backend must be one of {', '.join(BACKENDS)}; got {p['online_backend']!r}")
+    if p["light_init"] not in (None, *LIGHT_INITS):
+        raise LtraceError(f"light_init must be one of {', '.join(LIGHT_INITS)}; got {p['light_init']!r}")
     if p["weights"] not in LOSS_WEIGHTS:
         raise LtraceError(f"--weights must be one of {', '.join(LOSS_WEIGHTS)}; got {p['weights']!r}")
     for k in ("iters", "rays"):
@@ -94,7 +99,8 @@ def _config(p: dict) -> FactorizeConfig:
     return FactorizeConfig.from_preset(p["preset"], brdf=p["brdf"] if p["brdf"] != "auto" else "lambert",
                                        iters=p["iters"], rays=p["rays"], weights=p["weights"],
                                        albedo_smooth=p["albedo_smooth"], brdf_smooth=p["brdf_smooth"],
-                                       jitter_std=p["jitter"], seed=p["seed"], device=p["device"])
+                                       jitter_std=p["jitter"], light_init=p["light_init"], seed=p["seed"],
+                                       device=p["device"])
 
 
 def _load_samples(ds: Dataset, vis_dir: Path) -> tuple[SurfaceSamples, SurfaceSamples | None, list[ViewMaps], object]:
