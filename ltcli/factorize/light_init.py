@@ -19,7 +19,11 @@ to a per-channel scale, the albedo/light gauge, so log space is its natural para
 Adam on theta from a constant. The log-space TV fills texels no sample sees. The gauge is then
 fixed by the albedo model's range [0.03, 0.8]: per channel, the light is scaled so that the
 99th percentile of the implied albedo is 0.7 (a light that leaves the brightest albedos above
-the range would be pushed to grow during the fit, and the darkest onto the floor).
+the range would be pushed to grow during the fit, and the darkest onto the floor; matching the
+constant light's mean irradiance per channel instead left the blue albedo above 0.8 under the
+oracle's blue sky). Measured with the lambert fit on top (`ltrace bench factorize --views 16
+--eval-views 4 --res 128 --spp 256 --no-online`): albedo aligned 30.24 dB, raw 25.36 dB, light
+correlation 0.88, against 26.08 / 14.79 / 0.41 from the constant start.
 """
 
 from __future__ import annotations
