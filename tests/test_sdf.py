@@ -112,3 +112,23 @@ def test_grid_gradient_and_bad_input():
         GridSDF(np.full((4, 4, 4), np.nan))
     with pytest.raises(LtraceError):
         Sphere(radius=-1)
+
+
+def test_grid_above_the_threshold_is_int16_codes_with_one_scale():
+    from ltcli.sdf.grid import QUANTIZE_ABOVE
+    res = QUANTIZE_ABOVE + 2
+    v = torch.as_tensor(RNG.uniform(-0.4, 0.9, (res, res, res)), dtype=torch.float32)
+    g = GridSDF(v, bound=0.7)
+    assert g.codes.dtype == torch.int16 and int(g.codes.abs().max()) == 32767
+    assert abs(g.scale / (float(v.abs().max()) / 32767) - 1) < 1e-6
+    assert float((g.values - v).abs().max()) <= 0.51 * g.scale  # the field at the samples: codes * scale
+    assert GridSDF.from_function(Sphere(radius=0.5), res=QUANTIZE_ABOVE, bound=1.0).codes.dtype == torch.float32
+    gi = GridSDF(v, bound=(res - 1) / 2)  # samples at integer coordinates: interpolation weights 0
+    corners = torch.as_tensor(GridSDF.grid_points(res, gi.bound)[:: 997], dtype=torch.float32)
+    assert torch.equal(gi(corners), gi.values.reshape(-1)[:: 997])  # integer-valued corners, then x scale
+    h = g.to("cpu")
+    assert torch.equal(h.codes, g.codes) and h.scale == g.scale
+    x = torch.as_tensor(RNG.uniform(-0.7, 0.7, (500, 3)), dtype=torch.float32)
+    assert torch.equal(h(x), g(x))
+    ref = GridSDF(v[:QUANTIZE_ABOVE, :QUANTIZE_ABOVE, :QUANTIZE_ABOVE], bound=0.7)  # float32: unchanged
+    assert ref.codes is ref.values and ref.scale == 1.0

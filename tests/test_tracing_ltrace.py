@@ -46,6 +46,21 @@ def test_numba_kernel_matches_torch_reference_on_decisions(torus_box, params):
     np.testing.assert_array_equal(a.steps, b.steps)
 
 
+@pytest.mark.parametrize("params", [LTraceParams(), LTraceParams(rule="paper"), LTraceParams(relax=1.6, iters=40)])
+def test_numba_kernel_matches_torch_reference_on_an_int16_grid(torus_box, params):
+    """Above QUANTIZE_ABOVE the grid is int16 codes x scale (the kernel's 32-bit pair gathers)."""
+    from ltcli.sdf.grid import QUANTIZE_ABOVE
+    sdf, _, pts, nrm = torus_box
+    grid = sdf.to_grid(QUANTIZE_ABOVE + 4, 1.0)
+    assert grid.codes.dtype == torch.int16
+    dirs = LightGrid(8, 16).directions
+    a = trace_visibility(grid, pts, nrm, dirs, params, backend="numba")
+    b = trace_visibility(grid, pts, nrm, dirs, params, backend="torch")
+    assert a.rays == b.rays > 3000
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_array_equal(a.steps, b.steps)
+
+
 def _plane_ray(phi_deg, t0=1.0):
     """Point at the origin on the plane z=0, light at elevation phi; start at distance t0."""
     ph = math.radians(phi_deg)

@@ -8,6 +8,14 @@ Outside the box the lookup clamps to the border sample c and returns
 of the true distance (c is the projection of p onto the convex box, so every surface point y
 satisfies |p - y|^2 >= |p - c|^2 + |c - y|^2), so sphere tracing from outside the grid is safe.
 The Numba kernel (``ltcli.tracing.ltrace_numba``) implements exactly this formula.
+
+Grids above ``QUANTIZE_ABOVE``^3 samples (the 192^3 and 256^3 GT grids of thin scenes) are stored
+as int16 codes with one scale, s = max|v| / 32767 (error <= s / 2, 1.1e-5 on thin's grid): the
+field is then trilinear(codes) * s, interpolated on the integer-valued float32 corners and scaled
+at the end, by the torch lookup and the Numba kernel alike. Half the bytes per lookup: on thin's
+256^3 grid the Numba kernel's CPU time per L-Tracing@20 pass falls 0.437 -> 0.284 s (median of 7,
+load 1.4-1.7), and ``ltrace bench visibility`` goes 0.66x -> 0.84x Embree (load 2.2-2.9); 128^3
+grids (8 MB float32) stay float32, where the lookup is not memory-bound.
 """
 
 from __future__ import annotations
@@ -21,16 +29,20 @@ from ltcli.errors import LtraceError
 from ltcli.sdf.base import SDF
 
 
-def trilinear(values: torch.Tensor, bound: float, x: torch.Tensor) -> torch.Tensor:
-    """Trilinear lookup of ``values`` (R,R,R) [z,y,x] at points x (N,3) -> (N,), float32.
+QUANTIZE_ABOVE = 128  # grids with a larger R are stored as int16 codes and one scale
+
+
+def trilinear(values: torch.Tensor, bound: float, x: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
+    """Trilinear lookup of ``values`` (R,R,R) [z,y,x] (float32, or int16 codes of the field / ``scale``)
+    at points x (N,3) -> (N,), float32: the corners interpolated in float32, then times ``scale``.
 
     Differentiable in x (autograd gives the piecewise-trilinear gradient).
     """
     res = values.shape[0]
-    xf = x.to(values.dtype)
-    scale = (res - 1) / (2.0 * bound)
+    xf = x.to(torch.float32)
+    per_unit = (res - 1) / (2.0 * bound)
     c = xf.clamp(-bound, bound)
-    u = (c + bound) * scale
+    u = (c + bound) * per_unit
     u = u.clamp(0.0, res - 1.0)
     i0 = u.detach().floor().clamp(max=res - 2).long()
     w = u - i0.to(u.dtype)
@@ -40,7 +52,7 @@ def trilinear(values: torch.Tensor, bound: float, x: torch.Tensor) -> torch.Tens
     base = (i0[:, 2] * res + i0[:, 1]) * res + i0[:, 0]
 
     def at(dz: int, dy: int, dx: int) -> torch.Tensor:
-        return flat[base + (dz * r2 + dy * res + dx)]
+        return flat[base + (dz * r2 + dy * res + dx)].to(torch.float32)
 
     def lerp(a: torch.Tensor, b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return a + (b - a) * t
@@ -49,7 +61,7 @@ def trilinear(values: torch.Tensor, bound: float, x: torch.Tensor) -> torch.Tens
     c01 = lerp(at(0, 1, 0), at(0, 1, 1), wx)
     c10 = lerp(at(1, 0, 0), at(1, 0, 1), wx)
     c11 = lerp(at(1, 1, 0), at(1, 1, 1), wx)
-    f = lerp(lerp(c00, c01, wy), lerp(c10, c11, wy), wz)
+    f = lerp(lerp(c00, c01, wy), lerp(c10, c11, wy), wz) * np.float32(scale)
     d2 = ((xf - c) ** 2).sum(-1)
     outside = d2 > 0
     if bool(outside.any()):
@@ -58,17 +70,29 @@ def trilinear(values: torch.Tensor, bound: float, x: torch.Tensor) -> torch.Tens
 
 
 class GridSDF(SDF):
-    """A dense grid SDF: ``values`` (R,R,R) float32 [z,y,x] over [-bound, bound]^3."""
+    """A dense grid SDF over [-bound, bound]^3: ``values`` (R,R,R) float32 [z,y,x], the field at the samples.
 
-    def __init__(self, values: torch.Tensor | np.ndarray, bound: float = 1.0, lipschitz: float = 1.0):
-        v = torch.as_tensor(values, dtype=torch.float32)
+    The lookup reads ``codes``: ``values`` itself, or for R > ``QUANTIZE_ABOVE`` int16 codes with
+    ``values = codes * scale``. ``values`` given as an int16 tensor are codes (with their ``scale``)."""
+
+    def __init__(self, values: torch.Tensor | np.ndarray, bound: float = 1.0, lipschitz: float = 1.0,
+                 scale: float = 1.0):
+        v = torch.as_tensor(values)
+        if v.dtype != torch.int16:
+            v = v.to(torch.float32)
         if v.ndim != 3 or len(set(v.shape)) != 1 or v.shape[0] < 2:
             raise LtraceError(f"grid SDF must be a cube of at least 2^3 samples, got shape {tuple(v.shape)}")
-        if not bool(torch.isfinite(v).all()):
+        if v.dtype == torch.float32 and not bool(torch.isfinite(v).all()):
             raise LtraceError("grid SDF holds NaN or inf values")
         if bound <= 0:
             raise LtraceError(f"grid bound must be positive, got {bound}")
-        self.values = v.contiguous()
+        if v.dtype == torch.float32 and v.shape[0] > QUANTIZE_ABOVE:
+            a = v.detach().cpu().numpy().astype(np.float64)
+            scale = float(np.float32(max(float(np.abs(a).max()), 1e-30) / 32767.0))
+            v = torch.from_numpy(np.clip(np.round(a / scale), -32767, 32767).astype(np.int16)).to(v.device)
+        self.codes = v.contiguous()
+        self.scale = float(np.float32(scale)) if v.dtype == torch.int16 else 1.0
+        self.values = self.codes if v.dtype == torch.float32 else self.codes.to(torch.float32) * np.float32(self.scale)
         self.bound = float(bound)
         self.lipschitz = float(lipschitz)
 
@@ -82,10 +106,10 @@ class GridSDF(SDF):
         return 2.0 * self.bound / (self.res - 1)
 
     def to(self, device: torch.device | str) -> "GridSDF":
-        return GridSDF(self.values.to(device), self.bound, self.lipschitz)
+        return GridSDF(self.codes.to(device), self.bound, self.lipschitz, self.scale)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        return trilinear(self.values, self.bound, x).to(x.dtype)
+        return trilinear(self.codes, self.bound, x, self.scale).to(x.dtype)
 
     def to_grid(self, res: int = 128, bound: float = 1.0) -> "GridSDF":
         if res == self.res and bound == self.bound:

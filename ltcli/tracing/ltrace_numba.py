@@ -10,7 +10,8 @@ CPU time per pass 8 -> 16 -> 32 lanes -13..-21 % -> -30 % (64: as 32); the vecto
 another 11-15 % off (blocks/glossy, load 2.4-4.8).
 The scalar ``_lookup`` (camera rays, f at the points) compiles to straight-line code: no libm
 ``floorf`` calls (truncation of the non-negative grid coordinate instead) and unsigned flat indices
-(no negative-index fix-ups). Arithmetic is float32
+(no negative-index fix-ups). Grids above ``ltcli.sdf.grid.QUANTIZE_ABOVE``^3 samples are int16 codes:
+the vector lookup reads each (x, x + 1) corner pair with one 32-bit gather. Arithmetic is float32
 with float32 constants, in the order of ``ltcli.sdf.grid.trilinear`` and
 ``ltcli.tracing.ltrace_torch`` and without fused multiply-adds, so status and steps equal the torch
 reference's bit for bit (all of blocks' first 512 k shadow rays; FMA contraction would be ~4 %
@@ -39,10 +40,11 @@ _U1 = np.uint64(1)
 
 
 @njit(inline="always", cache=True)
-def _lookup(gf, res, bound, scale, rm1, rm2, px, py, pz):
+def _lookup(gf, res, bound, scale, rm1, rm2, fs, px, py, pz):
     """Trilinear grid value at (px, py, pz), float32; see ``ltcli.sdf.grid`` for the formula.
 
-    gf: the (R,R,R) [z,y,x] grid flattened (R^3,) float32; res: R as uint64; rm1, rm2: R-1, R-2 as float32.
+    gf: the (R,R,R) [z,y,x] grid codes flattened (R^3,) float32 or int16; res: R as uint64; rm1, rm2: R-1,
+    R-2 as float32; fs: the codes' scale (1 for float32).
     u >= 0, so the cell index int(min(u, R-2)) equals the reference's min(floor(u), R-2) (a float32 floor
     would be a libm call here); unsigned flat indices need no negative-index fix-ups."""
     cx = min(max(px, -bound), bound)
@@ -61,17 +63,17 @@ def _lookup(gf, res, bound, scale, rm1, rm2, px, py, pz):
     b1 = b0 + res
     b2 = b0 + res * res
     b3 = b2 + res
-    a = gf[b0]
-    c00 = a + (gf[b0 + _U1] - a) * wx
-    a = gf[b1]
-    c01 = a + (gf[b1 + _U1] - a) * wx
-    a = gf[b2]
-    c10 = a + (gf[b2 + _U1] - a) * wx
-    a = gf[b3]
-    c11 = a + (gf[b3 + _U1] - a) * wx
+    a = np.float32(gf[b0])
+    c00 = a + (np.float32(gf[b0 + _U1]) - a) * wx
+    a = np.float32(gf[b1])
+    c01 = a + (np.float32(gf[b1 + _U1]) - a) * wx
+    a = np.float32(gf[b2])
+    c10 = a + (np.float32(gf[b2 + _U1]) - a) * wx
+    a = np.float32(gf[b3])
+    c11 = a + (np.float32(gf[b3 + _U1]) - a) * wx
     c0 = c00 + (c01 - c00) * wy
     c1 = c10 + (c11 - c10) * wy
-    f = c0 + (c1 - c0) * wz
+    f = (c0 + (c1 - c0) * wz) * fs
     dx = px - cx
     dy = py - cy
     dz = pz - cz
@@ -83,15 +85,16 @@ def _lookup(gf, res, bound, scale, rm1, rm2, px, py, pz):
 
 
 def _grid_args(grid: GridSDF) -> tuple:
-    """The leading ``_lookup`` arguments of ``grid``: (gf, res, bound, scale, rm1, rm2)."""
-    gf = np.ascontiguousarray(grid.values.detach().cpu().numpy(), dtype=np.float32).reshape(-1)
+    """The leading ``_lookup`` arguments of ``grid``: (gf, res, bound, scale, rm1, rm2, fs)."""
+    gf = np.ascontiguousarray(grid.codes.detach().cpu().numpy()).reshape(-1)
     f32 = np.float32
     return (gf, np.uint64(grid.res), f32(grid.bound), f32((grid.res - 1) / (2.0 * grid.bound)), f32(grid.res - 1),
-            f32(grid.res - 2))
+            f32(grid.res - 2), f32(grid.scale))
 
 
 _VF = ir.VectorType(ir.FloatType(), LANES)
 _VI = ir.VectorType(ir.IntType(64), LANES)
+_VS = ir.VectorType(ir.IntType(32), LANES)
 
 
 def _splat(builder: ir.IRBuilder, x: ir.Value, vt: ir.VectorType) -> ir.Value:
@@ -106,12 +109,14 @@ def _call(builder: ir.IRBuilder, name: str, ret: ir.Type, args: list) -> ir.Valu
 
 
 @intrinsic
-def _lookup_lanes(typingctx, gf, res, bound, scale, rm1, rm2, px, py, pz, wx, wy, wz, rr, out):
+def _lookup_lanes(typingctx, gf, res, bound, scale, rm1, rm2, fs, px, py, pz, wx, wy, wz, rr, out):
     """``_lookup`` of all LANES lanes at once, as LLVM vector code with masked gathers: out[j] = f(p[j] +
     rr[j] * w[j]) for the (LANES,) float32 arrays px..wz, rr, out. The same float32 operations as
     ``ltcli.sdf.grid.trilinear`` in the same order, without fused multiply-adds (so f equals the torch
-    reference's bit for bit); min/max are compare-and-select (the operands are never NaN)."""
-    sig = types.void(gf, res, bound, scale, rm1, rm2, px, py, pz, wx, wy, wz, rr, out)
+    reference's bit for bit); min/max are compare-and-select (the operands are never NaN). int16 codes:
+    one 32-bit gather per (x, x + 1) corner pair (4 gathers instead of 8), split into the two codes."""
+    sig = types.void(gf, res, bound, scale, rm1, rm2, fs, px, py, pz, wx, wy, wz, rr, out)
+    codes16 = gf.dtype == types.int16
 
     def codegen(context, builder, signature, args):
         def data(i: int) -> ir.Value:
@@ -130,10 +135,10 @@ def _lookup_lanes(typingctx, gf, res, bound, scale, rm1, rm2, px, py, pz, wx, wy
             return builder.fadd(a, builder.fmul(builder.fsub(b, a), t))
 
         n = _splat(builder, args[1], _VI)
-        b, sc, r1, r2 = (_splat(builder, args[i], _VF) for i in (2, 3, 4, 5))
+        b, sc, r1, r2, fsv = (_splat(builder, args[i], _VF) for i in (2, 3, 4, 5, 6))
         zero = ir.Constant(_VF, [0.0] * LANES)
-        r = vload(12)
-        p = [builder.fadd(vload(6 + a), builder.fmul(r, vload(9 + a))) for a in range(3)]
+        r = vload(13)
+        p = [builder.fadd(vload(7 + a), builder.fmul(r, vload(10 + a))) for a in range(3)]
         c = [vmin(vmax(pa, builder.fneg(b)), b) for pa in p]
         u = [vmin(vmax(builder.fmul(builder.fadd(ca, b), sc), zero), r1) for ca in c]
         i = [builder.fptosi(vmin(ua, r2), _VI) for ua in u]
@@ -141,29 +146,34 @@ def _lookup_lanes(typingctx, gf, res, bound, scale, rm1, rm2, px, py, pz, wx, wy
         b0 = builder.add(i[0], builder.mul(n, builder.add(i[1], builder.mul(n, i[2]))))
         b2 = builder.add(b0, builder.mul(n, n))
         base = _splat(builder, builder.ptrtoint(data(0), ir.IntType(64)), _VI)
-        four, one = ir.Constant(_VI, [4] * LANES), ir.Constant(_VI, [1] * LANES)
         mask = ir.Constant(ir.VectorType(ir.IntType(1), LANES), [1] * LANES)
-        ptrs = ir.VectorType(ir.FloatType().as_pointer(), LANES)
 
-        def at(idx):
-            addr = builder.inttoptr(builder.add(base, builder.mul(idx, four)), ptrs)
-            return _call(builder, f"llvm.masked.gather.v{LANES}f32.v{LANES}p0", _VF,
-                         [addr, ir.Constant(ir.IntType(32), 4), mask, ir.Constant(_VF, ir.Undefined)])
+        def gather(idx, vt, size):
+            addr = builder.inttoptr(builder.add(base, builder.mul(idx, ir.Constant(_VI, [size] * LANES))),
+                                    ir.VectorType(vt.element.as_pointer(), LANES))
+            name = f"llvm.masked.gather.v{LANES}{'f' if vt is _VF else 'i'}32.v{LANES}p0"
+            return _call(builder, name, vt, [addr, ir.Constant(ir.IntType(32), size), mask, ir.Constant(vt, ir.Undefined)])
 
-        row = [lerp(at(k), at(builder.add(k, one)), w[0]) for k in (b0, builder.add(b0, n), b2, builder.add(b2, n))]
+        def row_x(k):  # the corners k, k + 1 interpolated in x
+            if codes16:  # little endian: code k in the low half, code k + 1 in the high half
+                v, s16 = gather(k, _VS, 2), ir.Constant(_VS, [16] * LANES)
+                return lerp(builder.sitofp(builder.ashr(builder.shl(v, s16), s16), _VF),
+                            builder.sitofp(builder.ashr(v, s16), _VF), w[0])
+            return lerp(gather(k, _VF, 4), gather(builder.add(k, ir.Constant(_VI, [1] * LANES)), _VF, 4), w[0])
+
+        row = [row_x(k) for k in (b0, builder.add(b0, n), b2, builder.add(b2, n))]
         f = lerp(lerp(row[0], row[1], w[1]), lerp(row[2], row[3], w[1]), w[2])
+        if codes16:  # float32 grids: fs = 1, x 1 is exact
+            f = builder.fmul(f, fsv)
         d = [builder.fsub(pa, ca) for pa, ca in zip(p, c)]
         d2 = builder.fadd(builder.fadd(builder.fmul(d[0], d[0]), builder.fmul(d[1], d[1])), builder.fmul(d[2], d[2]))
         fc = vmax(f, zero)
         outside = _call(builder, f"llvm.sqrt.v{LANES}f32", _VF, [builder.fadd(d2, builder.fmul(fc, fc))])
         f = builder.select(builder.fcmp_ordered(">", d2, zero), outside, f)
-        builder.store(f, builder.bitcast(data(13), _VF.as_pointer()), align=4)
+        builder.store(f, builder.bitcast(data(14), _VF.as_pointer()), align=4)
         return context.get_dummy_value()
 
     return sig, codegen
-
-
-_VS = ir.VectorType(ir.IntType(32), LANES)
 
 
 @intrinsic
@@ -271,7 +281,7 @@ def _setup(pts, nrm, dirs, fx, p, q, start, r2, box, adaptive, iters, cap, radiu
 
 
 @njit(parallel=True, cache=True)
-def _march_kernel(gf, res, bound, scale, rm1, rm2, pts, nrm, dirs, fx, start, r2, box, adaptive, iters, cap,
+def _march_kernel(gf, res, bound, scale, rm1, rm2, fs, pts, nrm, dirs, fx, start, r2, box, adaptive, iters, cap,
                   converge, eps, offset, lip, relax, radius, omd, tail, status, steps):
     n_p, n_l = status.shape
     pts_per_block = max(1, BLOCK // n_l)
@@ -332,7 +342,7 @@ def _march_kernel(gf, res, bound, scale, rm1, rm2, pts, nrm, dirs, fx, start, r2
                 busy = busy or act[j]
             if not busy:
                 break
-            _lookup_lanes(gf, res, bound, scale, rm1, rm2, px0, py0, pz0, wx, wy, wz, rr, fo)  # idle lanes: ignored
+            _lookup_lanes(gf, res, bound, scale, rm1, rm2, fs, px0, py0, pz0, wx, wy, wz, rr, fo)  # idle lanes: ignored
             _step_lanes(fo, rr, wr, fp, sp, fl, rl, cs, sl, hm, ns, bud, stv, converge, eps, offset, lip, radius, omd,
                         tail)
 
@@ -360,13 +370,13 @@ def march_numba(grid: GridSDF, points: np.ndarray, normals: np.ndarray, dirs: np
 
 
 @njit(parallel=True, cache=True)
-def _camera_kernel(gf, res, bound, scale, rm1, rm2, o, d, t0, t1, iters, eps, lip, hit, t_out):
+def _camera_kernel(gf, res, bound, scale, rm1, rm2, fs, o, d, t0, t1, iters, eps, lip, hit, t_out):
     for i in prange(o.shape[0]):
         t = t0[i]
         if not t1[i] > 0.0:
             continue
         for _ in range(iters):
-            f = _lookup(gf, res, bound, scale, rm1, rm2, o[i, 0] + t * d[i, 0], o[i, 1] + t * d[i, 1],
+            f = _lookup(gf, res, bound, scale, rm1, rm2, fs, o[i, 0] + t * d[i, 0], o[i, 1] + t * d[i, 1],
                         o[i, 2] + t * d[i, 2])
             if lip != _F1:
                 f = f / lip
@@ -395,9 +405,9 @@ def sphere_trace_numba(grid: GridSDF, origins: np.ndarray, dirs: np.ndarray, t0:
 
 
 @njit(parallel=True, cache=True)
-def _lookup_kernel(gf, res, bound, scale, rm1, rm2, pts, out):
+def _lookup_kernel(gf, res, bound, scale, rm1, rm2, fs, pts, out):
     for i in prange(pts.shape[0]):
-        out[i] = _lookup(gf, res, bound, scale, rm1, rm2, pts[i, 0], pts[i, 1], pts[i, 2])
+        out[i] = _lookup(gf, res, bound, scale, rm1, rm2, fs, pts[i, 0], pts[i, 1], pts[i, 2])
 
 
 def grid_values(grid: GridSDF, points: np.ndarray) -> np.ndarray:
