@@ -13,9 +13,9 @@ Grids above ``QUANTIZE_ABOVE``^3 samples (the 192^3 and 256^3 GT grids of thin s
 as int16 codes with one scale, s = max|v| / 32767 (error <= s / 2, 1.1e-5 on thin's grid): the
 field is then trilinear(codes) * s, interpolated on the integer-valued float32 corners and scaled
 at the end, by the torch lookup and the Numba kernel alike. Half the bytes per lookup: on thin's
-256^3 grid the Numba kernel's CPU time per L-Tracing@20 pass falls 0.437 -> 0.284 s (median of 7,
-load 1.4-1.7), and ``ltrace bench visibility`` goes 0.66x -> 0.84x Embree (load 2.2-2.9); 128^3
-grids (8 MB float32) stay float32, where the lookup is not memory-bound.
+256^3 grid ``ltrace bench visibility --scene thin --scene blocks`` went 0.66x / 0.90x / 0.85x ->
+0.84x / 1.31x / 1.10x Embree (three runs against the float32 parent, load 1.2-2.9); 128^3 grids
+(8 MB float32) stay float32, where the lookup is not memory-bound.
 """
 
 from __future__ import annotations
