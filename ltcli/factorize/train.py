@@ -13,7 +13,8 @@ constant that renders the observed mean brightness with albedo 0.4 and no specul
 default for ``ggx`` / ``latent``: the Lambertian intrinsic solve would leave their highlights
 to the albedo). It then moves with ``light_lr_scale`` x the network lr: by default 0 from the
 intrinsic light, since on the blocks oracle every joint light update tried drifted it toward a
-constant and cost albedo PSNR (30.0 dB aligned with the light kept; optimized: 26.2 dB at lr
+constant and cost albedo PSNR (one-off driver runs, the warm-up and log-smoothness code since
+removed: 30.0 dB aligned with the light kept; optimized: 26.2 dB at lr
 scale 10, 26.7 dB at scale 1 after a 30 % warm-up with it kept, 26.8 dB adding a
 scale-invariant log-albedo smoothness: the free light fits the images' footprint and noise
 residue instead), and 10 from the constant one (Adam steps are ~lr in parameter units; an HDR
