@@ -69,7 +69,7 @@ def hull_signed_distance(cameras: list[Camera], alphas: list[np.ndarray], nodes:
     fill = float(inside.mean())
     if fill == 0.0 or fill > max_fill:
         return None
-    spacing = (nodes.reshape(res, res, res, 3)[-1, -1, -1] - nodes.reshape(res, res, res, 3)[0, 0, 0]) / (res - 1)
+    spacing = (nodes.max(0) - nodes.min(0)) / (res - 1)                 # (3,) node spacing per axis
     out = distance_transform_edt(~inside, sampling=spacing)
     ins = distance_transform_edt(inside, sampling=spacing)
     half = 0.5 * float(np.mean(spacing))
