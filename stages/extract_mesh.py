@@ -4,7 +4,8 @@ Payload: ``mesh.<fmt>`` (normalized frame; vertex normals, optional vertex color
 ``mesh_original.<fmt>`` with ``original_units`` (the dataset's original frame and units),
 ``sdf_grid.npy`` (R^3 float32, [z, y, x], over [-1, 1]^3: ``ltcli.sdf.GridSDF(values, bound=1)``)
 with ``sdf_grid.json``, ``turntable.png``. Metrics against the dataset's ground-truth mesh
-(``ltcli.metrics.mesh``) when it has one.
+(``ltcli.metrics.mesh``) when it has one: over the whole meshes and, as ``observed_*``, over
+the surface the training cameras see (``observed_fraction_pred`` / ``_gt``: how much that is).
 """
 
 from __future__ import annotations
@@ -86,7 +87,11 @@ def run(ws: Workspace, params: dict) -> Artifact:
         if ds.gt_mesh_path is not None:
             with run.timer("metrics"):
                 gt = trimesh.load(ds.gt_mesh_path, force="mesh")
-                m = mesh_metrics(trimesh.Trimesh(mesh.vertices, mesh.faces, process=False), gt)
+                pred = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+                m = mesh_metrics(pred, gt)
+                seen = mesh_metrics(pred, gt, cameras=[v.camera for v in ds.split("train")])
             run.metrics.update(m.to_dict())
+            run.metrics.update({k if k.startswith("observed_") else f"observed_{k}": v
+                                for k, v in seen.to_dict().items() if k not in ("gt_diagonal", "threshold", "n_samples")})
     assert run.artifact is not None
     return run.artifact

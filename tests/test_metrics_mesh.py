@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from ltcli.cameras import Camera
 from ltcli.errors import LtraceError
 from ltcli.io import meshes
 from scipy.integrate import dblquad
@@ -138,3 +139,41 @@ def test_degenerate_faces_do_not_break_the_metrics():
     assert np.isfinite(got.chamfer_l1)
     assert got.chamfer_l1 == pytest.approx(ref.chamfer_l1, rel=1e-6)
     assert got.normal_consistency == pytest.approx(ref.normal_consistency, rel=1e-6)
+
+
+def _top_down_camera(height: float, half_fov_tan: float, size: int = 64) -> Camera:
+    """An OpenCV camera at (0, 0, height) looking down -Z (x right = +X, y down = -Y)."""
+    c2w = np.eye(4)
+    c2w[:3, :3] = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]).T
+    c2w[2, 3] = height
+    f = 0.5 * size / half_fov_tan
+    return Camera(size, size, f, f, 0.5 * size, 0.5 * size, c2w, None)
+
+
+def _slab(depth: float) -> trimesh.Trimesh:
+    """The box [-1, 1]^2 x [-depth, 0]: its top face is the only one a camera above sees."""
+    return trimesh.creation.box(extents=(2.0, 2.0, depth)).apply_translation((0.0, 0.0, -0.5 * depth))
+
+
+def test_observed_surface_ignores_what_no_camera_sees():
+    # Two slabs with the same top face, one much deeper: a camera straight above sees only the
+    # top faces (the sides are hidden behind the top's edges), so on the observed surface they
+    # agree exactly, while over the whole meshes the bottoms 0.3 apart count.
+    gt, pred = _slab(0.2), _slab(0.5)
+    cams = [_top_down_camera(5.0, 0.25)]
+    whole = mesh_metrics(pred, gt, n_samples=20000)
+    seen = mesh_metrics(pred, gt, n_samples=20000, cameras=cams)
+    assert whole.chamfer_l1 > 0.05 and whole.observed_fraction_pred is None
+    assert seen.chamfer_l1 < 1e-6 and seen.normal_consistency > 0.999 and seen.fscore == 1.0
+    # kept fractions = top area / total area: 4 / 9.6 (GT) and 4 / 12 (pred)
+    assert seen.observed_fraction_gt == pytest.approx(4.0 / 9.6, abs=0.015)
+    assert seen.observed_fraction_pred == pytest.approx(4.0 / 12.0, abs=0.015)
+
+
+def test_observed_surface_stops_at_the_image_border():
+    # A narrow camera sees the top face only where |x|, |y| < 5 * 0.1 = 0.5: a quarter of it.
+    gt = _slab(0.2)
+    m = mesh_metrics(gt, gt, n_samples=20000, cameras=[_top_down_camera(5.0, 0.1)])
+    assert m.observed_fraction_gt == pytest.approx(1.0 / 9.6, abs=0.01)
+    with pytest.raises(LtraceError, match="observe none"):
+        mesh_metrics(gt, gt, n_samples=2000, cameras=[_top_down_camera(-5.0, 0.1)])   # below, looking down

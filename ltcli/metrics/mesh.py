@@ -21,6 +21,11 @@ with its standard error (``*_se``): std(d)/sqrt(n) for accuracy and completeness
 combination for Chamfer, sqrt(p(1-p)/n) for precision and recall and the first-order
 (delta-method) propagation for F. At the default n = 50,000 the Chamfer standard error is
 about 0.2-0.5 % of its value (std(d) ~ 0.5-1 x mean(d) on fitted meshes).
+
+Observed surface: given the training cameras, each side keeps only the samples some camera
+sees on its own mesh (``ltcli.metrics.observed``), and the kept samples are compared with the
+whole other mesh — the DTU protocol's restriction to what the images constrain. The fractions
+kept are reported (``observed_fraction_pred`` / ``_gt``).
 """
 
 from __future__ import annotations
@@ -32,7 +37,9 @@ import trimesh
 from numba import njit, prange
 from scipy.spatial import cKDTree
 
+from ltcli.cameras import Camera
 from ltcli.errors import LtraceError
+from ltcli.metrics.observed import observed_mask
 
 DEFAULT_SAMPLES = 50_000
 DEFAULT_THRESHOLD_FRACTION = 0.01
@@ -59,6 +66,8 @@ class MeshMetrics:
     threshold: float
     gt_diagonal: float
     n_samples: int
+    observed_fraction_pred: float | None = None
+    observed_fraction_gt: float | None = None
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -187,10 +196,12 @@ def _se(x: np.ndarray) -> float:
 
 
 def mesh_metrics(pred: trimesh.Trimesh, gt: trimesh.Trimesh, *, n_samples: int = DEFAULT_SAMPLES,
-                 threshold: float | None = None, seed: int = 0, index_samples: int = INDEX_SAMPLES) -> MeshMetrics:
+                 threshold: float | None = None, seed: int = 0, index_samples: int = INDEX_SAMPLES,
+                 cameras: list[Camera] | None = None) -> MeshMetrics:
     """Compare ``pred`` with ``gt`` (see the module docstring). ``threshold`` in mesh units
     (default 1 % of the GT bounding diameter); ``seed`` fixes the surface samples;
-    ``index_samples`` per mesh for the closest-point candidates (``SurfaceIndex``)."""
+    ``index_samples`` per mesh for the closest-point candidates (``SurfaceIndex``);
+    ``cameras`` (same frame): score only the observed surface of each mesh."""
     _check(pred, "predicted")
     _check(gt, "ground-truth")
     if n_samples < 1:
@@ -201,6 +212,14 @@ def mesh_metrics(pred: trimesh.Trimesh, gt: trimesh.Trimesh, *, n_samples: int =
         raise LtraceError(f"mesh metrics: the F-score threshold must be > 0, got {tau}")
     p_pts, p_nrm = _sample(pred, n_samples, seed)
     g_pts, g_nrm = _sample(gt, n_samples, seed + 1)
+    frac_p = frac_g = None
+    if cameras is not None:
+        keep_p, keep_g = observed_mask(pred, p_pts, cameras), observed_mask(gt, g_pts, cameras)
+        if not keep_p.any() or not keep_g.any():
+            raise LtraceError("mesh metrics: the cameras observe none of the "
+                              + ("predicted" if not keep_p.any() else "ground-truth") + " mesh")
+        frac_p, frac_g = float(keep_p.mean()), float(keep_g.mean())
+        p_pts, p_nrm, g_pts, g_nrm = p_pts[keep_p], p_nrm[keep_p], g_pts[keep_g], g_nrm[keep_g]
     d_pg, n_pg = _to_surface(p_pts, gt, index_samples, seed + 2)
     d_gp, n_gp = _to_surface(g_pts, pred, index_samples, seed + 3)
     acc, comp = float(d_pg.mean()), float(d_gp.mean())
@@ -208,12 +227,12 @@ def mesh_metrics(pred: trimesh.Trimesh, gt: trimesh.Trimesh, *, n_samples: int =
     nc = 0.5 * (cos_p.mean() + cos_g.mean())
     prec, rec = float((d_pg < tau).mean()), float((d_gp < tau).mean())
     f = 0.0 if prec + rec == 0 else 2 * prec * rec / (prec + rec)
-    n = n_samples
-    se_p, se_r = np.sqrt(prec * (1 - prec) / n), np.sqrt(rec * (1 - rec) / n)
+    se_p, se_r = np.sqrt(prec * (1 - prec) / len(d_pg)), np.sqrt(rec * (1 - rec) / len(d_gp))
     f_se = 0.0 if prec + rec == 0 else 2 * np.hypot(rec ** 2 * se_p, prec ** 2 * se_r) / (prec + rec) ** 2
     cd = 0.5 * (acc + comp)
     return MeshMetrics(chamfer_l1=cd, chamfer_l1_pct=100.0 * cd / diag,
                        chamfer_l1_se=0.5 * float(np.hypot(_se(d_pg), _se(d_gp))), accuracy=acc, completeness=comp,
                        normal_consistency=float(nc), normal_consistency_se=0.5 * float(np.hypot(_se(cos_p), _se(cos_g))),
                        fscore=f, fscore_se=float(f_se), precision=prec, recall=rec, threshold=tau,
-                       gt_diagonal=diag, n_samples=n_samples)
+                       gt_diagonal=diag, n_samples=n_samples,
+                       observed_fraction_pred=frac_p, observed_fraction_gt=frac_g)
