@@ -101,6 +101,40 @@ def test_render_rays_on_the_exact_sphere_gives_analytic_opacity_depth_and_backgr
     assert float(out["eikonal"]) == pytest.approx(0.0, abs=1e-10)
 
 
+class BoxedSphere(ExactSphere):
+    """The exact sphere with a surface box [-0.55, 0.55]^3; records every point it is queried at."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.queried: list[torch.Tensor] = []
+
+    def surface_box(self):
+        return torch.tensor([[-0.55] * 3, [0.55] * 3])
+
+    def sdf_and_features(self, x):
+        self.queried.append(x)
+        return super().sdf_and_features(x)
+
+    def sdf_gradient(self, x, *, create_graph):
+        self.queried.append(x)
+        return super().sdf_gradient(x, create_graph=create_graph)
+
+
+def test_sampling_in_the_surface_box_queries_only_the_box_and_keeps_the_analytic_render():
+    field = BoxedSphere()
+    o, d = _rays()
+    keep = torch.tensor([0, 1])                       # the rays that cross the box (and hit the sphere)
+    out = render_rays(field, torch.tensor(1000.0), o[keep], d[keep], torch.ones(3),
+                      RenderConfig(32, 32, 2, bound_radius=1.0, sample_in_box=True))
+    t = _analytic_depth(o[keep], d[keep])
+    assert torch.allclose(out["weight_sum"], torch.ones(2), atol=1e-3)
+    assert torch.allclose(out["depth"], t, atol=2e-3)
+    pts = torch.cat(field.queried)
+    # samples and section mid-points: inside the box up to half a coarse step (1.1 / 32 / 2)
+    assert float(pts.abs().max()) <= 0.55 + 0.5 * 1.1 / 32 + 1e-6
+    assert float(pts[:, 2].min()) < -0.5                 # ... and they do cover the box's depth
+
+
 def test_near_far_box_is_the_slab_intersection():
     lo, hi = torch.tensor([-1.0, -0.5, -0.25]), torch.tensor([1.0, 0.5, 0.25])
     o = torch.tensor([[-3.0, 0.0, 0.0], [0.0, 0.0, 0.0], [-3.0, 0.6, 0.0], [-3.0, -3.0, 0.0]])

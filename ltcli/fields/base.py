@@ -41,6 +41,11 @@ class SurfaceField(nn.Module):
         geometry features (N, F) -> linear RGB (N, 3) in [0, 1]."""
         raise NotImplementedError
 
+    def surface_box(self) -> torch.Tensor | None:
+        """(2, 3) min / max corners of a box that holds the whole surface (normalized frame), or
+        None when only the bounding sphere bounds it (the default)."""
+        return None
+
     def table_parameters(self) -> list[tuple[torch.nn.Parameter, str, float]]:
         """Dense-grid tables as (parameter, kind, scale): kind "sdf" (distance values, learning
         rate ``lr_sdf * scale``) or "feature" (``lr_grid * scale``); none by default."""

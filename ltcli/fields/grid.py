@@ -68,6 +68,11 @@ class GridField(SurfaceField):
             raise ValueError(f"prior needs {x.shape[0]} node values, got {tuple(sdf_nodes.shape)}")
         self.prior.copy_((sdf_nodes.to(x) - (x.norm(dim=-1) - self.init_radius))[:, None])
 
+    def surface_box(self) -> torch.Tensor:
+        """The grid box: outside it the levels repeat their boundary values, so no surface the
+        images constrain lies there."""
+        return self.aabb
+
     def table_parameters(self) -> list[tuple[nn.Parameter, str, float]]:
         """SDF level l scaled by its voxel size (world units): Adam moves each voxel a ray touches
         by about the learning rate, so ``lr_sdf`` reads as the SDF slope change per step, the same

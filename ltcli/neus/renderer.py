@@ -33,6 +33,8 @@ class RenderConfig:
     occupancy_res: int = 0            # > 0: occupancy grid of this many cells per axis, marching sampler
     march_samples: int = 512          # occupancy marching: step = box diagonal / march_samples
     min_transmittance: float = 1e-3   # occupancy marching: samples behind this transmittance are skipped
+    sample_in_box: bool = False       # hierarchical sampler: spread the samples over the ray's part inside
+                                      # the field's surface box (when it has one), not the whole sphere chord
 
 
 def _section_alpha(prev_sdf: torch.Tensor, next_sdf: torch.Tensor, inv_s: torch.Tensor | float) -> torch.Tensor:
@@ -108,6 +110,11 @@ def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor,
                                    cos_anneal_ratio=cos_anneal_ratio, perturb=perturb, generator=generator,
                                    create_graph=create_graph)
     near, far = near_far_sphere(origins, dirs, cfg.bound_radius)
+    box = field.surface_box() if cfg.sample_in_box else None
+    if box is not None:
+        near_b, far_b = near_far_box(origins, dirs, box[0], box[1])
+        near = torch.maximum(near, near_b)
+        far = torch.maximum(torch.minimum(far, far_b), near + 1e-4)
     n_r = origins.shape[0]
     z = stratified_depths(near, far, cfg.n_samples, perturb=perturb, generator=generator)
     if cfg.n_importance > 0 and cfg.up_sample_steps > 0:
@@ -120,8 +127,7 @@ def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor,
                 pts_new = origins[:, None, :] + dirs[:, None, :] * z_new[..., None]
                 sdf_new = field.sdf(pts_new.reshape(-1, 3)).reshape(n_r, -1)
                 z, sdf = merge_depths(z, sdf, z_new, sdf_new)
-    sample_dist = 2.0 * cfg.bound_radius / cfg.n_samples
-    dists = torch.cat([z[:, 1:] - z[:, :-1], torch.full_like(z[:, :1], sample_dist)], -1)
+    dists = torch.cat([z[:, 1:] - z[:, :-1], ((far - near) / cfg.n_samples)[:, None]], -1)
     mid_z = z + 0.5 * dists
     pts = origins[:, None, :] + dirs[:, None, :] * mid_z[..., None]
     n_s = pts.shape[1]
