@@ -4,7 +4,8 @@ For each scene: ingest (not timed: synthesis of a built-in scene is cached), ``f
 ``extract-mesh``; one record with wall and process-CPU seconds of the two timed stages, the
 test-view PSNR and, where the dataset has a ground-truth mesh, Chamfer-L1 (% of the GT bounding
 diameter, with its standard error), normal consistency and F-score at 1 % of that diameter
-(``ltcli.metrics.mesh``). The stage functions are passed in (only the CLI imports ``stages``).
+(``ltcli.metrics.mesh``), over the whole meshes and over the surface the training cameras
+observe (``observed_*``; the share of the GT surface that is). The stage functions are passed in (only the CLI imports ``stages``).
 
 Scenes: the built-in ``blocks``, ``thin``, ``glossy`` (100 train views at 128 x 128, the
 issue's setting) and ``dtu`` (``<data>/multiview/dtu_scan24*``, 13 images with masks, no
@@ -92,6 +93,9 @@ def bench_scene(name: str, ws: Workspace, data: Path, cfg: GeometryBenchConfig, 
         "chamfer_l1_pct": cd,
         "chamfer_l1_pct_se": None if se is None or m.get("gt_diagonal") is None else 100.0 * se / m["gt_diagonal"],
         "normal_consistency": m.get("normal_consistency"), "fscore": m.get("fscore"),
+        "observed_chamfer_l1_pct": m.get("observed_chamfer_l1_pct"),
+        "observed_normal_consistency": m.get("observed_normal_consistency"),
+        "observed_fscore": m.get("observed_fscore"), "observed_fraction_gt": m.get("observed_fraction_gt"),
         "n_samples": m.get("n_samples"), "faces": m["faces"], "components": m.get("components"),
         "turntable": str(mesh.path / "turntable.png"), "surface": surf.ref, "mesh": mesh.ref,
         "load_avg_start": load, "cpu_count": os.cpu_count(),
@@ -99,6 +103,9 @@ def bench_scene(name: str, ws: Workspace, data: Path, cfg: GeometryBenchConfig, 
     rec["within_budget"] = rec["total_wall_s"] <= cfg.budget_s
     rec["targets_met"] = (None if cd is None else
                           bool(cd <= TARGET_CHAMFER_PCT and m["normal_consistency"] >= TARGET_NC))
+    ocd = rec["observed_chamfer_l1_pct"]
+    rec["observed_targets_met"] = (None if ocd is None else bool(ocd <= TARGET_CHAMFER_PCT and
+                                                                 rec["observed_normal_consistency"] >= TARGET_NC))
     return rec
 
 
@@ -111,12 +118,15 @@ def results_table(records: list[dict[str, Any]], cfg: GeometryBenchConfig) -> Ta
     t = Table(title=f"ltrace bench geometry: preset {cfg.preset}, marching cubes {cfg.resolution}^3 "
                     f"(targets: Chamfer <= {TARGET_CHAMFER_PCT} %, NC >= {TARGET_NC}, <= {cfg.budget_s / 60:.0f} min)")
     for col in ("scene", "views", "steps", "fit wall s", "fit CPU s", "mesh wall s", "mesh CPU s",
-                "test PSNR dB", "Chamfer %diam", "NC", "F@1%", "load"):
+                "test PSNR dB", "Chamfer %diam", "NC", "F@1%", "observed: Chamfer %", "NC", "F@1%",
+                "share of GT", "load"):
         t.add_column(col, justify="right")
     for r in records:
         cd = "n/a" if r["chamfer_l1_pct"] is None else f"{r['chamfer_l1_pct']:.3f}±{r['chamfer_l1_pct_se']:.3f}"
         t.add_row(r["scene"], f"{r['views_train']} @ {r['size']}", str(r["iters"]), f"{r['fit_wall_s']:.0f}",
                   f"{r['fit_cpu_s']:.0f}", f"{r['mesh_wall_s']:.0f}", f"{r['mesh_cpu_s']:.0f}",
                   _f(r["test_psnr"], ".2f"), cd, _f(r["normal_consistency"], ".4f"), _f(r["fscore"], ".4f"),
+                  _f(r.get("observed_chamfer_l1_pct"), ".3f"), _f(r.get("observed_normal_consistency"), ".4f"),
+                  _f(r.get("observed_fscore"), ".4f"), _f(r.get("observed_fraction_gt"), ".2f"),
                   f"{r['load_avg_start']:.1f}")
     return t

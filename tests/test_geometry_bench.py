@@ -21,11 +21,12 @@ def test_table_rows_with_and_without_ground_truth():
     base = {"views_train": 100, "size": "128x128", "iters": 400, "fit_wall_s": 300.0, "fit_cpu_s": 250.0,
             "mesh_wall_s": 20.0, "mesh_cpu_s": 15.0, "test_psnr": 21.5, "load_avg_start": 3.0}
     rows = [{**base, "scene": "blocks", "chamfer_l1_pct": 0.812, "chamfer_l1_pct_se": 0.004,
-             "normal_consistency": 0.9312, "fscore": 0.71},
+             "normal_consistency": 0.9312, "fscore": 0.71, "observed_chamfer_l1_pct": 0.377,
+             "observed_normal_consistency": 0.9123, "observed_fscore": 0.83, "observed_fraction_gt": 0.68},
             {**base, "scene": "dtu", "chamfer_l1_pct": None, "chamfer_l1_pct_se": None,
              "normal_consistency": None, "fscore": None}]
-    console = Console(width=200, record=True)
+    console = Console(width=260, record=True)
     console.print(results_table(rows, GeometryBenchConfig()))
     text = console.export_text()
-    assert "0.812±0.004" in text and "0.9312" in text
-    assert [line for line in text.splitlines() if "dtu" in line][0].count("n/a") == 3
+    assert "0.812±0.004" in text and "0.9312" in text and "0.377" in text and "0.9123" in text and "0.68" in text
+    assert [line for line in text.splitlines() if "dtu" in line][0].count("n/a") == 7
