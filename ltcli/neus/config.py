@@ -77,11 +77,14 @@ def preset(name: str) -> TrainConfig:
         # visual-hull prior (field.prior_resolution 96) with lr_sdf 0.3: blocks, 100 views at 128x128,
         # 1500 steps: test PSNR 32.09 dB, Chamfer 1.08 %, NC 0.859 (hull with lr_sdf 1.0: 28.90 dB,
         # 0.955 %, 0.777); at 64x64 / 40 views / 300 steps without the hull: 24.34 dB, 1.94 %, 0.659
-        return TrainConfig(preset="fast", iters=3000, batch_rays=512, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
+        # 1024 rays of 32 + 32 samples in the grid box (was 512 rays of 48 + 48 over the sphere chord):
+        # blocks, 100 views at 128x128, 600 steps: same quality per ray seen, 1.5x the rays per second
+        # (README "Geometry": the batch and sample ablation)
+        return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048,
                            smooth_weight=0.05, mask_weight=1.0,
                            ckpt_every=100, field=FieldConfig(kind="grid", prior_resolution=96),
-                           render=RenderConfig(n_samples=48, n_importance=48, up_sample_steps=3))
+                           render=RenderConfig(n_samples=32, n_importance=32, up_sample_steps=2, sample_in_box=True))
     if name == "paper":
         return TrainConfig(preset="paper", iters=150_000, batch_rays=1024, lr=5e-4, lr_grid=5e-4, lr_sdf=5e-4,
                            field=FieldConfig(kind="mlp"), render=RenderConfig(64, 64, 4), val_every=5000,
