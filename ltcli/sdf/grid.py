@@ -92,13 +92,20 @@ class GridSDF(SDF):
             v = torch.from_numpy(np.clip(np.round(a / scale), -32767, 32767).astype(np.int16)).to(v.device)
         self.codes = v.contiguous()
         self.scale = float(np.float32(scale)) if v.dtype == torch.int16 else 1.0
-        self.values = self.codes if v.dtype == torch.float32 else self.codes.to(torch.float32) * np.float32(self.scale)
         self.bound = float(bound)
         self.lipschitz = float(lipschitz)
 
     @property
+    def values(self) -> torch.Tensor:
+        """(R,R,R) float32, the field at the samples: ``codes`` itself, or int16 codes times
+        ``scale`` (made on each access; lookups read ``codes``)."""
+        if self.codes.dtype == torch.float32:
+            return self.codes
+        return self.codes.to(torch.float32) * np.float32(self.scale)
+
+    @property
     def res(self) -> int:
-        return int(self.values.shape[0])
+        return int(self.codes.shape[0])
 
     @property
     def voxel(self) -> float:

@@ -35,7 +35,7 @@ def _march(sdf: SDF, o: torch.Tensor, d: torch.Tensor, sphere_radius: float, ite
            eps: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Sphere tracing from the bounding sphere: hit (N,) bool, t (N,) (Numba for a CPU grid)."""
     t0, t1 = ray_sphere(o, d, sphere_radius)
-    if isinstance(sdf, GridSDF) and sdf.values.device.type == "cpu":
+    if isinstance(sdf, GridSDF) and sdf.codes.device.type == "cpu":
         hit, t = sphere_trace_numba(sdf, o.numpy(), d.numpy(), t0.numpy(), t1.numpy(), iters, eps)
         return torch.as_tensor(hit), torch.as_tensor(t)
     lip = float(sdf.lipschitz)

@@ -43,7 +43,7 @@ def choose_backend(sdf: SDF, backend: str) -> str:
     """'numba' for a CPU grid SDF, else 'torch' (neural fields, CUDA tensors)."""
     if backend not in BACKENDS:
         raise LtraceError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
-    is_cpu_grid = isinstance(sdf, GridSDF) and sdf.values.device.type == "cpu"
+    is_cpu_grid = isinstance(sdf, GridSDF) and sdf.codes.device.type == "cpu"
     if backend == "numba" and not is_cpu_grid:
         raise LtraceError("the numba backend needs a grid SDF on the CPU (use sdf.to_grid() or --backend torch)")
     if backend == "auto":
@@ -53,7 +53,7 @@ def choose_backend(sdf: SDF, backend: str) -> str:
 
 def _sdf_at(sdf: SDF, points: np.ndarray) -> np.ndarray:
     """f at points (P,3) -> (P,) float32 on the CPU."""
-    dev = sdf.values.device if isinstance(sdf, GridSDF) else getattr(sdf, "device", torch.device("cpu"))
+    dev = sdf.codes.device if isinstance(sdf, GridSDF) else getattr(sdf, "device", torch.device("cpu"))
     with torch.no_grad():
         return sdf(torch.as_tensor(points, device=dev)).float().cpu().numpy()
 
@@ -77,7 +77,7 @@ def trace_visibility(sdf: SDF, points: np.ndarray, normals: np.ndarray, dirs: np
         if not np.isfinite(a).all():
             raise LtraceError(f"{name} hold NaN or inf")
     be = choose_backend(sdf, backend)
-    cpu_grid = isinstance(sdf, GridSDF) and sdf.values.device.type == "cpu"  # f(x) from the same lookup code
+    cpu_grid = isinstance(sdf, GridSDF) and sdf.codes.device.type == "cpu"  # f(x) from the same lookup code
     n_pts, n_l = points.shape[0], dirs.shape[0]
     vis = np.zeros((n_pts, n_l), np.uint8)
     steps = np.zeros((n_pts, n_l), np.uint16)
@@ -85,7 +85,7 @@ def trace_visibility(sdf: SDF, points: np.ndarray, normals: np.ndarray, dirs: np
     step_pts = max(1, chunk_rays // max(n_l, 1))
     box = sdf.bound if isinstance(sdf, GridSDF) else None  # no surface outside a grid's box
     if be == "torch":
-        dev = sdf.values.device if isinstance(sdf, GridSDF) else getattr(sdf, "device", torch.device("cpu"))
+        dev = sdf.codes.device if isinstance(sdf, GridSDF) else getattr(sdf, "device", torch.device("cpu"))
         dirs_t = torch.as_tensor(dirs, device=dev)
     for s in range(0, n_pts, step_pts):
         sl = slice(s, min(s + step_pts, n_pts))
