@@ -175,7 +175,6 @@ def test_trilinear_numba_and_torch_backends_agree():
     assert torch.allclose(a[0], b[0], atol=1e-12) and torch.allclose(a[1], b[1], atol=1e-10)
 
 
-
 def test_grid_smoothness_closed_form_for_a_linear_level():
     """A level T = a * x (node world coordinate x, box [-1, 1]) scores its slope squared, (2a)^2
     in the unit-cube coordinates the differences are scaled to, on the whole level and on any
