@@ -65,7 +65,7 @@ def _random_points(n: int, seed: int = 0) -> torch.Tensor:
 
 
 def test_grid_field_starts_as_the_exact_sphere_prior():
-    f = build_field(FieldConfig(kind="grid", sdf_resolutions=(8, 16), color_resolution=8, init_radius=0.4))
+    f = build_field(FieldConfig(kind="grid", sdf_resolutions=(8, 16), color_resolutions=(8,), init_radius=0.4))
     x = _random_points(300)
     sdf, grad, feat = f.sdf_gradient(x, create_graph=False)
     r = x.norm(dim=-1)
@@ -77,7 +77,7 @@ def test_grid_field_starts_as_the_exact_sphere_prior():
 
 
 def test_grid_field_gradient_is_differentiable_without_double_backward():
-    f = build_field(FieldConfig(kind="grid", sdf_resolutions=(8,), color_resolution=4))
+    f = build_field(FieldConfig(kind="grid", sdf_resolutions=(8,), color_resolutions=(4,)))
     with torch.no_grad():
         f.sdf_levels[0].normal_(0, 0.05, generator=torch.Generator().manual_seed(3))
     x = _random_points(100, 1)
@@ -87,7 +87,7 @@ def test_grid_field_gradient_is_differentiable_without_double_backward():
 
 
 def test_grid_field_coarse_to_fine_unlocks_levels_without_changing_the_field():
-    f = build_field(FieldConfig(kind="grid", sdf_resolutions=(8, 16, 32), color_resolution=4, coarse_to_fine=0.5))
+    f = build_field(FieldConfig(kind="grid", sdf_resolutions=(8, 16, 32), color_resolutions=(4,), coarse_to_fine=0.5))
     f.set_progress(0, 100)
     assert int(f.n_active) == 1
     with torch.no_grad():
@@ -182,8 +182,51 @@ def test_grid_smoothness_closed_form_for_a_linear_level():
     from ltcli.fields.grid import GridField
 
     res, a = 17, 0.3
-    field = GridField(torch.tensor([[-1.0] * 3, [1.0] * 3]), (res,), 8)
+    field = GridField(torch.tensor([[-1.0] * 3, [1.0] * 3]), (res,), (8,))
     x = torch.linspace(-1.0, 1.0, res).view(res, 1, 1).expand(res, res, res).reshape(-1, 1)
     field.sdf_levels[0].data.copy_(a * x)
     assert float(field.smoothness()) == pytest.approx((2 * a) ** 2, rel=1e-5)
     assert float(field.smoothness(torch.Generator().manual_seed(0), n_cells=64)) == pytest.approx((2 * a) ** 2, rel=1e-5)
+
+
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_trilinear_sparse_table_gradient_is_the_dense_one_on_the_touched_rows(backend):
+    g = torch.Generator().manual_seed(5)
+    u = torch.rand(40, 3, dtype=torch.float64, generator=g) * 0.3            # a corner of the cube
+    wv, wg = torch.randn(40, 2, dtype=torch.float64, generator=g), torch.randn(40, 2, 3, dtype=torch.float64, generator=g)
+    grads = []
+    for sparse in (False, True):
+        table = torch.randn(6 ** 3, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(6), requires_grad=True)
+        val, grad = trilerp(table, 6, u, with_grad=True, sparse=sparse, backend=backend)
+        ((val * wv).sum() + (grad * wg).sum()).backward()
+        grads.append(table.grad)
+    dense, sparse = grads
+    assert sparse.is_sparse and not dense.is_sparse
+    assert torch.allclose(sparse.to_dense(), dense, atol=1e-12)
+    rows = sparse.coalesce().indices()[0]
+    assert set(rows.tolist()) == set(dense.abs().sum(1).nonzero()[:, 0].tolist())
+    assert rows.numel() <= 2 ** 3 * 8                                       # cells of [0, 0.3]^3 at 6^3 nodes
+
+
+def test_grid_field_sparse_gradients_equal_the_dense_ones():
+    """Render-like loss (SDF, its gradient, color, smoothness): same gradients either way, the
+    tables at ``sparse_from`` resolution and above sparse."""
+    g = torch.Generator().manual_seed(7)
+    x = torch.rand(300, 3, generator=g) * 1.6 - 0.8
+    d = torch.nn.functional.normalize(torch.randn(300, 3, generator=g), dim=-1)
+    grads = []
+    for sparse in (False, True):
+        torch.manual_seed(0)
+        f = build_field(FieldConfig(kind="grid", sdf_resolutions=(8, 16), color_resolutions=(6, 12),
+                                    coarse_to_fine=0.0, sparse_from=12 if sparse else 0))
+        for p in f.sdf_levels:
+            p.data.normal_(0.0, 0.05, generator=torch.Generator().manual_seed(8))
+        sdf, grad, feat = f.sdf_gradient(x, create_graph=True)
+        rgb = f.radiance(x, grad, d, feat)
+        loss = sdf.square().sum() + (grad.norm(dim=-1) - 1).square().sum() + rgb.sum() + f.smoothness(n_cells=50)
+        loss.backward()
+        grads.append([(p.grad, is_sparse) for p, _, _, is_sparse in f.table_parameters()])
+    assert [s for _, s in grads[1]] == [False, True, False, True]          # the 12+ node levels
+    for (dense, _), (sparse, is_sparse) in zip(*grads):
+        assert sparse.is_sparse == is_sparse and not dense.is_sparse
+        assert torch.allclose(sparse.to_dense() if is_sparse else sparse, dense, atol=1e-6)

@@ -15,7 +15,7 @@ from ltcli.sdf.neural import load_surface_sdf
 from ltcli.workspace import Workspace
 from stages import extract_mesh, fit_surface, ingest
 
-TINY = {"field.sdf_resolutions": [12, 24], "field.color_resolution": 12, "field.decoder_width": 16,
+TINY = {"field.sdf_resolutions": [12, 24], "field.color_resolutions": [12], "field.decoder_width": 16,
         "render.n_samples": 24, "render.n_importance": 24, "render.up_sample_steps": 2}
 
 

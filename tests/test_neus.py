@@ -198,20 +198,21 @@ def test_sphere_traced_hits_are_the_analytic_intersections():
 def _tiny_cfg(iters: int, **kw) -> TrainConfig:
     cfg = preset("fast")
     cfg.iters, cfg.batch_rays, cfg.val_every, cfg.ckpt_every = iters, 128, 0, 0
-    cfg.field = FieldConfig(kind="grid", sdf_resolutions=(12, 24), color_resolution=12, decoder_width=16)
+    cfg.field = FieldConfig(kind="grid", sdf_resolutions=(12, 24), color_resolutions=(12,), decoder_width=16)
     cfg.render = RenderConfig(24, 24, 2)
     for k, v in kw.items():
         setattr(cfg, k, v)
     return cfg
 
 
-@pytest.mark.parametrize("occupancy_res", [0, 8])
-def test_resume_continues_bit_for_bit(tmp_path, occupancy_res):
+@pytest.mark.parametrize("occupancy_res, sparse_from", [(0, 0), (8, 0), (0, 24)])
+def test_resume_continues_bit_for_bit(tmp_path, occupancy_res, sparse_from):
     torch.set_num_threads(1)
     vs = scene.views(4, 12)
     bank = RayBank.from_views(vs)
     cfg = _tiny_cfg(8, occ_every=2, occ_warmup=0.25)
     cfg.render.occupancy_res = occupancy_res                       # hierarchical sampler / occupancy marching
+    cfg.field.sparse_from = sparse_from                            # dense tables / the 24^3 level on RowAdam
     full = Trainer(cfg, bank, [], scene.WHITE, tmp_path / "full", progress=False)
     full.train()
     part = Trainer(cfg, bank, [], scene.WHITE, tmp_path / "part", progress=False)
@@ -275,7 +276,7 @@ def test_visual_hull_signed_distance_approximates_the_sphere_and_refuses_uninfor
 
     cams = scene.cameras(24, 48)
     alphas = [scene.render(c)[1] for c in cams]
-    field = GridField(torch.tensor([[-0.8] * 3, [0.8] * 3]), (8,), 8, prior_resolution=33)
+    field = GridField(torch.tensor([[-0.8] * 3, [0.8] * 3]), (8,), (8,), prior_resolution=33)
     nodes = field.prior_nodes().numpy().astype(np.float64)
     sdf = hull_signed_distance(cams, alphas, nodes, 33)
     true = np.linalg.norm(nodes, axis=1) - 0.5

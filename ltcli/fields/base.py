@@ -46,9 +46,10 @@ class SurfaceField(nn.Module):
         None when only the bounding sphere bounds it (the default)."""
         return None
 
-    def table_parameters(self) -> list[tuple[torch.nn.Parameter, str, float]]:
-        """Dense-grid tables as (parameter, kind, scale): kind "sdf" (distance values, learning
-        rate ``lr_sdf * scale``) or "feature" (``lr_grid * scale``); none by default."""
+    def table_parameters(self) -> list[tuple[torch.nn.Parameter, str, float, bool]]:
+        """Dense-grid tables as (parameter, kind, scale, sparse): kind "sdf" (distance values,
+        learning rate ``lr_sdf * scale``) or "feature" (``lr_grid * scale``); ``sparse``: its
+        gradient is a sparse COO tensor over rows (updated by a lazy Adam). None by default."""
         return []
 
     def set_progress(self, step: int, total: int) -> None:

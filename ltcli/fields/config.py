@@ -27,12 +27,13 @@ class FieldConfig:
     # grid (fast CPU default)
     aabb: tuple[tuple[float, float, float], tuple[float, float, float]] = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
     sdf_resolutions: tuple[int, ...] = (32, 64, 128)
-    color_resolution: int = 96
+    color_resolutions: tuple[int, ...] = (96,)   # feature grids, concatenated (coarse to fine)
     color_channels: int = 8
     decoder_width: int = 64
     decoder_layers: int = 2
     coarse_to_fine: float = 0.3
     prior_resolution: int = 0       # > 0: fixed prior grid (fit-surface sets it from the visual hull)
+    sparse_from: int = 0            # tables of this resolution and finer: sparse row gradients, lazy Adam
     # shared
     n_freqs_view: int = 4
     init_radius: float = 0.5
@@ -44,12 +45,14 @@ class FieldConfig:
     @staticmethod
     def from_dict(d: dict) -> "FieldConfig":
         """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        d = dict(d)
+        if "color_resolution" in d and "color_resolutions" not in d:     # surfaces fitted before color levels
+            d["color_resolutions"] = (d.pop("color_resolution"),)
         known = set(FieldConfig.__dataclass_fields__)
         bad = set(d) - known
         if bad:
             raise LtraceError(f"unknown field config keys: {sorted(bad)}")
-        d = dict(d)
-        for k in ("mlp_skip", "sdf_resolutions"):
+        for k in ("mlp_skip", "sdf_resolutions", "color_resolutions"):
             if k in d:
                 d[k] = tuple(d[k])
         if "aabb" in d:
@@ -68,7 +71,7 @@ def build_field(cfg: FieldConfig) -> SurfaceField:
         lo, hi = torch.tensor(cfg.aabb[0]), torch.tensor(cfg.aabb[1])
         if not bool((hi > lo).all()):
             raise LtraceError(f"field aabb must have max > min on every axis, got {cfg.aabb}")
-        return GridField(torch.stack([lo, hi]), cfg.sdf_resolutions, cfg.color_resolution, cfg.color_channels,
+        return GridField(torch.stack([lo, hi]), cfg.sdf_resolutions, cfg.color_resolutions, cfg.color_channels,
                          cfg.decoder_width, cfg.decoder_layers, cfg.n_freqs_view, cfg.init_radius,
-                         cfg.coarse_to_fine, cfg.prior_resolution)
+                         cfg.coarse_to_fine, cfg.prior_resolution, cfg.sparse_from)
     raise LtraceError(f"unknown field kind '{cfg.kind}' (choose from {', '.join(FIELD_KINDS)})")

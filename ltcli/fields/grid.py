@@ -8,13 +8,19 @@ unlocked coarse-to-fine during training (a level starts at zero, so unlocking it
 the field). ``u(x)`` maps the axis-aligned box ``aabb`` (normalized frame, from the scene bounds)
 to the unit cube. The gradient is the exact gradient of the interpolant (see ``trilinear``).
 
-Color: a feature grid (R_c^3, C) and a tiny MLP decoder on [features, PE(view dir), normal].
+Color: feature grids (R_c^3, C) at one or more resolutions, concatenated, and a tiny MLP
+decoder on [features, PE(view dir), normal].
+
+Tables of ``sparse_from`` nodes per axis and more (0: none) get sparse COO gradients over the
+rows a step touches (the trainer updates them with :class:`~ltcli.neus.optim.RowAdam`), so a
+fine level costs per step what its samples touch, not its size (coarse tables are cheaper dense).
 """
 
 from __future__ import annotations
 
 import torch
 from torch import nn
+import torch.nn.functional as F
 
 from ltcli.fields.base import SurfaceField
 from ltcli.fields.encoding import encoded_dim, frequency_encoding
@@ -27,19 +33,21 @@ class GridField(SurfaceField):
     feature_dim = 0
 
     def __init__(self, aabb: torch.Tensor, sdf_resolutions: tuple[int, ...] = (32, 64, 128),
-                 color_resolution: int = 96, color_channels: int = 8, decoder_width: int = 64,
+                 color_resolutions: tuple[int, ...] = (96,), color_channels: int = 8, decoder_width: int = 64,
                  decoder_layers: int = 2, n_freqs_view: int = 4, init_radius: float = 0.5,
-                 coarse_to_fine: float = 0.3, prior_resolution: int = 0) -> None:
+                 coarse_to_fine: float = 0.3, prior_resolution: int = 0, sparse_from: int = 0) -> None:
         super().__init__()
         self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
         self.sdf_resolutions = tuple(int(r) for r in sdf_resolutions)
-        self.color_resolution = int(color_resolution)
+        self.color_resolutions = tuple(int(r) for r in color_resolutions)
+        self.sparse_from = int(sparse_from)
         self.init_radius = float(init_radius)
         self.coarse_to_fine = float(coarse_to_fine)
         self.n_freqs_view = n_freqs_view
         self.sdf_levels = nn.ParameterList(nn.Parameter(torch.zeros(r ** 3, 1)) for r in self.sdf_resolutions)
-        self.color_grid = nn.Parameter(0.1 * torch.randn(self.color_resolution ** 3, color_channels))
-        d_in = color_channels + encoded_dim(3, n_freqs_view) + 3
+        self.color_levels = nn.ParameterList(nn.Parameter(0.1 * torch.randn(r ** 3, color_channels))
+                                             for r in self.color_resolutions)
+        d_in = color_channels * len(self.color_resolutions) + encoded_dim(3, n_freqs_view) + 3
         layers: list[nn.Module] = []
         for _ in range(decoder_layers):
             layers += [nn.Linear(d_in, decoder_width), nn.ReLU()]
@@ -73,13 +81,16 @@ class GridField(SurfaceField):
         images constrain lies there."""
         return self.aabb
 
-    def table_parameters(self) -> list[tuple[nn.Parameter, str, float]]:
+    def _sparse(self, res: int) -> bool:
+        return 0 < self.sparse_from <= res
+
+    def table_parameters(self) -> list[tuple[nn.Parameter, str, float, bool]]:
         """SDF level l scaled by its voxel size (world units): Adam moves each voxel a ray touches
         by about the learning rate, so ``lr_sdf`` reads as the SDF slope change per step, the same
-        at every level; the color grid at scale 1."""
+        at every level; the color grids at scale 1."""
         ext = float((self.aabb[1] - self.aabb[0]).mean())
-        sdf = [(p, "sdf", ext / (r - 1)) for p, r in zip(self.sdf_levels, self.sdf_resolutions)]
-        return sdf + [(self.color_grid, "feature", 1.0)]
+        sdf = [(p, "sdf", ext / (r - 1), self._sparse(r)) for p, r in zip(self.sdf_levels, self.sdf_resolutions)]
+        return sdf + [(p, "feature", 1.0, self._sparse(r)) for p, r in zip(self.color_levels, self.color_resolutions)]
 
     # --------------------------------------------------------------- coarse to fine
     def set_progress(self, step: int, total: int) -> None:
@@ -107,7 +118,8 @@ class GridField(SurfaceField):
             if with_grad:
                 grad = grad + g[:, 0, :] * scale
         for level in range(int(self.n_active)):
-            val, g = trilerp(self.sdf_levels[level], self.sdf_resolutions[level], u, with_grad=with_grad)
+            val, g = trilerp(self.sdf_levels[level], self.sdf_resolutions[level], u, with_grad=with_grad,
+                             sparse=self._sparse(self.sdf_resolutions[level]))
             sdf = sdf + val[:, 0]
             if with_grad:
                 grad = grad + g[:, 0, :] * scale
@@ -125,12 +137,20 @@ class GridField(SurfaceField):
 
     def radiance(self, x: torch.Tensor, normals: torch.Tensor, view_dirs: torch.Tensor,
                  features: torch.Tensor) -> torch.Tensor:
-        feat, _ = trilerp(self.color_grid, self.color_resolution, self._unit(x), with_grad=False)
+        u = self._unit(x)
+        feat = torch.cat([trilerp(t, r, u, with_grad=False, sparse=self._sparse(r))[0]
+                          for t, r in zip(self.color_levels, self.color_resolutions)], dim=-1)
         n = normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-9)
         h = torch.cat([feat, frequency_encoding(view_dirs, self.n_freqs_view), n], dim=-1)
         return torch.sigmoid(self.decoder(h))
 
     # --------------------------------------------------------------- regularization
+    def _rows(self, table: torch.Tensor, res: int, i: torch.Tensor) -> torch.Tensor:
+        """``table[i, 0]`` of a level (R^3, 1), with a sparse gradient when it has one."""
+        if not self._sparse(res):
+            return table[:, 0][i]
+        return F.embedding(i, table, sparse=True)[:, 0]
+
     def smoothness(self, generator: torch.Generator | None = None, n_cells: int = 1 << 15) -> torch.Tensor:
         """Mean squared forward difference of the active SDF levels, in distance units per voxel,
         estimated on ``n_cells`` random nodes per level (the whole level when it has fewer).
@@ -141,13 +161,13 @@ class GridField(SurfaceField):
         total = self.sdf_levels[0].new_zeros(())
         for level in range(int(self.n_active)):
             res = self.sdf_resolutions[level]
-            table = self.sdf_levels[level][:, 0]
+            table = self.sdf_levels[level]
             if (res - 1) ** 3 <= n_cells:
                 i = torch.arange(res ** 3, device=table.device).view(res, res, res)[:-1, :-1, :-1].reshape(-1)
             else:
                 ijk = torch.randint(res - 1, (n_cells, 3), generator=generator, device=table.device)
                 i = (ijk[:, 0] * res + ijk[:, 1]) * res + ijk[:, 2]
-            v = table[i]
-            d = [table[i + step] - v for step in (res * res, res, 1)]
+            v = self._rows(table, res, i)
+            d = [self._rows(table, res, i + step) - v for step in (res * res, res, 1)]
             total = total + sum((di * (res - 1)).square().mean() for di in d)
         return total

@@ -4,7 +4,7 @@ The grid is a flat table (R^3, C) indexed ``(ix * R + iy) * R + iz`` over node p
 ``u = i / (R - 1)`` of the unit cube. Value and spatial gradient are both linear in the 8
 corner values, ``val = sum_k w_k T[i_k]`` and ``grad = sum_k dw_k T[i_k]``, so one custom
 autograd function returns both and its backward is a single index-add of
-``w_k * dL/dval + dw_k . dL/dgrad`` into the table: the eikonal loss and normal-dependent
+``w_k * dL/dval + dw_k . dL/dgrad`` into the table (dense, or sparse over the touched rows): the eikonal loss and normal-dependent
 terms train the table with first-order autograd only (no double backward, unlike
 ``grid_sample``), and the autograd graph holds one node per lookup instead of dozens.
 Query points get no gradient (they are samples on rays, not parameters).
@@ -46,16 +46,24 @@ def corner_weights(res: int, u: torch.Tensor, with_grad: bool
     return idx, w, dw
 
 
+def _table_grad(rows: torch.Tensor, vals: torch.Tensor, shape: torch.Size, sparse: bool) -> torch.Tensor:
+    """Rows (K,) and their gradient rows (K, C) (a row may repeat: its values add up) -> the table
+    gradient ``shape`` (R^3, C): a sparse COO tensor (K entries) or a dense one."""
+    if sparse:
+        return torch.sparse_coo_tensor(rows[None, :], vals, shape, check_invariants=False)
+    return torch.zeros(shape, dtype=vals.dtype, device=vals.device).index_add_(0, rows, vals)
+
+
 class _Trilerp(torch.autograd.Function):
-    """(table (M, C), idx (N, 8), w (N, 8), dw (N, 8, 3) or None) -> (val (N, C), grad (N, C, 3))."""
+    """(table (M, C), idx (N, 8), w (N, 8), dw (N, 8, 3) or None, sparse) -> (val (N, C), grad (N, C, 3))."""
 
     @staticmethod
-    def forward(ctx, table, idx, w, dw):                                      # noqa: D102
+    def forward(ctx, table, idx, w, dw, sparse):                              # noqa: D102
         corners = table.index_select(0, idx.reshape(-1)).view(idx.shape[0], 8, table.shape[1])
         val = torch.bmm(w[:, None, :], corners)[:, 0]                         # (N, C)
         grad = torch.bmm(corners.transpose(1, 2), dw) if dw is not None else None   # (N, C, 3)
         ctx.save_for_backward(idx, w, dw)
-        ctx.table_shape = table.shape
+        ctx.table_shape, ctx.sparse = table.shape, sparse
         return val, grad
 
     @staticmethod
@@ -64,47 +72,61 @@ class _Trilerp(torch.autograd.Function):
         coef = w[:, :, None] * g_val[:, None, :]                              # (N, 8, C)
         if g_grad is not None and dw is not None:
             coef = coef + torch.bmm(dw, g_grad.transpose(1, 2))               # (N, 8, 3) x (N, 3, C)
-        d_table = torch.zeros(ctx.table_shape, dtype=coef.dtype, device=coef.device)
-        d_table.index_add_(0, idx.reshape(-1), coef.reshape(-1, ctx.table_shape[1]))
-        return d_table, None, None, None
+        d_table = _table_grad(idx.reshape(-1), coef.reshape(-1, ctx.table_shape[1]), ctx.table_shape, ctx.sparse)
+        return d_table, None, None, None, None
+
+
+_SLOTS: dict[int, np.ndarray] = {}
+
+
+def row_slot(n_rows: int) -> np.ndarray:
+    """Row-slot scratch (n_rows,) int32 for the Numba kernels that merge repeated table rows
+    (all -1 between calls), one per table size, shared by every table of that size."""
+    if n_rows not in _SLOTS:
+        _SLOTS[n_rows] = np.full(n_rows, -1, np.int32)
+    return _SLOTS[n_rows]
 
 
 class _TrilerpNumba(torch.autograd.Function):
     """CPU path of :class:`_Trilerp` through the Numba kernels (same outputs and backward)."""
 
     @staticmethod
-    def forward(ctx, table, res, u, with_grad):                              # noqa: D102
+    def forward(ctx, table, res, u, with_grad, sparse):                      # noqa: D102
         from ltcli.fields.trilinear_numba import trilerp_forward
         u = u.detach().to(table.dtype).contiguous()
         val, grad = trilerp_forward(table.detach().numpy(), res, u.numpy(), with_grad)
         ctx.save_for_backward(u)
-        ctx.res, ctx.with_grad, ctx.table_shape = res, with_grad, table.shape
+        ctx.res, ctx.with_grad, ctx.table_shape, ctx.sparse = res, with_grad, table.shape, sparse
         return torch.from_numpy(val), (torch.from_numpy(grad) if with_grad else None)
 
     @staticmethod
     def backward(ctx, g_val, g_grad):                                         # noqa: D102
-        from ltcli.fields.trilinear_numba import trilerp_backward
+        from ltcli.fields.trilinear_numba import trilerp_backward_rows
         (u,) = ctx.saved_tensors
-        d_table = torch.zeros(ctx.table_shape, dtype=u.dtype)
-        g_val = torch.zeros(u.shape[0], ctx.table_shape[1], dtype=u.dtype) if g_val is None else g_val
+        c_dim = ctx.table_shape[1]
+        g_val = torch.zeros(u.shape[0], c_dim, dtype=u.dtype) if g_val is None else g_val
         use_grad = ctx.with_grad and g_grad is not None
-        gg = g_grad.contiguous().numpy() if use_grad else np.zeros((1, 1, 3), dtype=d_table.numpy().dtype)
-        trilerp_backward(d_table.numpy(), ctx.res, u.numpy(), g_val.contiguous().numpy(), gg, use_grad)
-        return d_table, None, None, None
+        gg = g_grad.contiguous().numpy() if use_grad else np.zeros((1, 1, 3), dtype=g_val.numpy().dtype)
+        rows, vals = trilerp_backward_rows(row_slot(ctx.table_shape[0]), ctx.res, u.numpy(),
+                                           g_val.contiguous().numpy(), gg, use_grad)
+        d_table = _table_grad(torch.from_numpy(rows), torch.from_numpy(vals), ctx.table_shape, ctx.sparse)
+        return d_table, None, None, None, None
 
 
-def trilerp(table: torch.Tensor, res: int, u: torch.Tensor, *, with_grad: bool, backend: str = "auto"
-            ) -> tuple[torch.Tensor, torch.Tensor | None]:
+def trilerp(table: torch.Tensor, res: int, u: torch.Tensor, *, with_grad: bool, sparse: bool = False,
+            backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor | None]:
     """Interpolate ``table`` (R^3, C) at ``u`` (N, 3) in the unit cube (clamped).
 
     Returns (values (N, C), d values / d u (N, C, 3) or None). Outside the cube the value is the
-    clamped one and the gradient along a clamped axis is 0. Differentiable w.r.t. ``table``.
+    clamped one and the gradient along a clamped axis is 0. Differentiable w.r.t. ``table``;
+    with ``sparse`` its gradient is a sparse COO tensor holding only the touched rows (as
+    ``nn.Embedding(sparse=True)``), for tables too large to update densely every step.
     ``backend``: "numba" (CPU kernels, ~10x faster), "torch" (any device), "auto" (numba for
     contiguous CPU float tables)."""
     if backend == "auto":
         backend = "numba" if table.device.type == "cpu" and table.is_contiguous() else "torch"
     if backend == "numba":
-        return _TrilerpNumba.apply(table, int(res), u, bool(with_grad))
+        return _TrilerpNumba.apply(table, int(res), u, bool(with_grad), bool(sparse))
     idx, w, dw = corner_weights(res, u, with_grad)
-    val, grad = _Trilerp.apply(table, idx, w.to(table.dtype), None if dw is None else dw.to(table.dtype))
+    val, grad = _Trilerp.apply(table, idx, w.to(table.dtype), None if dw is None else dw.to(table.dtype), bool(sparse))
     return val, grad

@@ -2,7 +2,7 @@
 gradient and table backward, computed point by point without (N, 8, C) intermediates.
 
 Forward is parallel over points (each point independent, so deterministic); the backward
-scatter-adds into the table serially, in point order, so it is deterministic too.
+accumulates per touched table row serially, in point order, so it is deterministic too.
 Arrays: ``table`` (R^3, C), ``u`` (N, 3) in the unit cube (clamped), float32 or float64.
 """
 
@@ -54,18 +54,31 @@ def trilerp_forward(table, res, u, with_grad):
 
 
 @njit(cache=True)
-def trilerp_backward(d_table, res, u, g_val, g_grad, with_grad):
-    """Accumulate into ``d_table`` (R^3, C) the table gradient of ``sum g_val * val +
-    sum g_grad * grad`` (g_val (N, C), g_grad (N, C, 3) used when ``with_grad``)."""
-    n_pts, c_dim = u.shape[0], d_table.shape[1]
+def trilerp_backward_rows(slot, res, u, g_val, g_grad, with_grad):
+    """Table gradient of ``sum g_val * val + sum g_grad * grad`` (g_val (N, C), g_grad (N, C, 3)
+    used when ``with_grad``) on the rows it touches: -> (rows (K,) int64 in first-touch order,
+    values (K, C)). ``slot`` (R^3,) int32 scratch, all -1 on entry and on return."""
+    n_pts, c_dim = u.shape[0], g_val.shape[1]
+    rows = np.empty(8 * n_pts, np.int64)
+    vals = np.zeros((8 * n_pts, c_dim), g_val.dtype)
+    n_rows = 0
     for n in range(n_pts):
         i0, f0, s0 = _axis(u[n, 0], res)
         i1, f1, s1 = _axis(u[n, 1], res)
         i2, f2, s2 = _axis(u[n, 2], res)
         for j in range(8):
             k, w, gx, gy, gz = _corner(j, i0, i1, i2, f0, f1, f2, s0, s1, s2, res)
+            r = slot[k]
+            if r < 0:
+                r = n_rows
+                slot[k] = r
+                rows[r] = k
+                n_rows += 1
             for c in range(c_dim):
                 acc = w * g_val[n, c]
                 if with_grad:
                     acc += gx * g_grad[n, c, 0] + gy * g_grad[n, c, 1] + gz * g_grad[n, c, 2]
-                d_table[k, c] += acc
+                vals[r, c] += acc
+    for r in range(n_rows):
+        slot[rows[r]] = -1
+    return rows[:n_rows], vals[:n_rows]

@@ -24,6 +24,7 @@ from ltcli.fields import build_field
 from ltcli.neus.config import TrainConfig
 from ltcli.neus.model import NeuSModel
 from ltcli.neus.occupancy import OccupancyGrid
+from ltcli.neus.optim import RowAdam
 from ltcli.neus.renderer import render_rays
 from ltcli.metrics.image import psnr
 from ltcli.neus.report import save_curve_png, save_validation_png
@@ -78,12 +79,7 @@ class Trainer:
         occ = (OccupancyGrid(torch.tensor(cfg.field.aabb), cfg.render.occupancy_res, occupancy_prior)
                if cfg.render.occupancy_res > 0 else None)
         self.model = NeuSModel(field, cfg.init_variance, occ).to(self.device)
-        tables = self.model.field.table_parameters()
-        ids = {id(p) for p, _, _ in tables}
-        groups = [{"params": [p for p in self.model.parameters() if id(p) not in ids], "base_lr": cfg.lr}]
-        groups += [{"params": [p], "base_lr": (cfg.lr_sdf if kind == "sdf" else cfg.lr_grid) * scale, "eps": 1e-15}
-                   for p, kind, scale in tables]
-        self.optim = torch.optim.Adam(groups, lr=cfg.lr, betas=(0.9, 0.99), fused=True)
+        self.optims = self._optimizers()
         self.gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.step = 0
         self.history: list[dict] = []
@@ -93,10 +89,26 @@ class Trainer:
         self.wall_s = 0.0
         self.cpu_s = 0.0
 
+    def _optimizers(self) -> list[torch.optim.Optimizer]:
+        """Adam (betas 0.9, 0.99) over the networks at ``lr`` and over each table at its own rate;
+        tables with sparse gradients go to a second, lazy one (:class:`RowAdam`)."""
+        cfg = self.cfg
+        tables = self.model.field.table_parameters()
+        ids = {id(p) for p, _, _, _ in tables}
+        groups = [{"params": [p for p in self.model.parameters() if id(p) not in ids], "base_lr": cfg.lr}]
+        dense, sparse = [], []
+        for p, kind, scale, is_sparse in tables:
+            group = {"params": [p], "base_lr": (cfg.lr_sdf if kind == "sdf" else cfg.lr_grid) * scale, "eps": 1e-15}
+            (sparse if is_sparse else dense).append(group)
+        optims: list[torch.optim.Optimizer] = [torch.optim.Adam(groups + dense, lr=cfg.lr, betas=(0.9, 0.99), fused=True)]
+        if sparse:
+            optims.append(RowAdam(sparse, lr=cfg.lr, betas=(0.9, 0.99)))
+        return optims
+
     # ------------------------------------------------------------------ checkpoints
     def state(self) -> dict:
         """Everything needed to continue bit for bit."""
-        return {"step": self.step, "model": self.model.state_dict(), "optim": self.optim.state_dict(),
+        return {"step": self.step, "model": self.model.state_dict(), "optim": [o.state_dict() for o in self.optims],
                 "generator": self.gen.get_state(), "history": self.history, "best_val": self.best_val,
                 "stale": self.stale, "early_stopped": self.early_stopped, "wall_s": self.wall_s, "cpu_s": self.cpu_s,
                 "config": self.cfg.to_dict()}
@@ -117,7 +129,8 @@ class Trainer:
         if ck.get("config") != self.cfg.to_dict():
             raise LtraceError(f"checkpoint {path} was trained with another configuration; rerun without --resume")
         self.model.load_state_dict(ck["model"])
-        self.optim.load_state_dict(ck["optim"])
+        for o, state in zip(self.optims, ck["optim"]):
+            o.load_state_dict(state)
         self.gen.set_state(ck["generator"])
         self.step, self.history = int(ck["step"]), list(ck["history"])
         self.best_val, self.stale = float(ck["best_val"]), int(ck["stale"])
@@ -130,8 +143,9 @@ class Trainer:
         cfg, rays = self.cfg, self.train_rays
         self.model.field.set_progress(self.step, cfg.iters)
         factor = lr_factor(self.step, cfg.iters, cfg.warmup_frac, cfg.final_lr_ratio)
-        for g in self.optim.param_groups:
-            g["lr"] = g["base_lr"] * factor
+        for o in self.optims:
+            for g in o.param_groups:
+                g["lr"] = g["base_lr"] * factor
         occ = self.model.occupancy
         if occ is not None and self.step >= round(cfg.occ_warmup * cfg.iters) and self.step % cfg.occ_every == 0:
             occ.update(self.model.field, float(self.model.inv_s().detach()))
@@ -164,9 +178,11 @@ class Trainer:
             sm = self.model.field.smoothness(self.gen)
             loss = loss + cfg.smooth_weight * sm
             terms["smooth"] = float(sm.detach())
-        self.optim.zero_grad(set_to_none=True)
+        for o in self.optims:
+            o.zero_grad(set_to_none=True)
         loss.backward()
-        self.optim.step()
+        for o in self.optims:
+            o.step()
         self.step += 1
         mse = float((out["color"].detach().clamp(0, 1) - rgb).square().mean())
         terms.update(loss=float(loss.detach()), psnr=-10.0 * math.log10(max(mse, 1e-12)), s=float(self.model.inv_s().detach()))
