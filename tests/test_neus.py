@@ -135,6 +135,34 @@ def test_sampling_in_the_surface_box_queries_only_the_box_and_keeps_the_analytic
     assert float(pts[:, 2].min()) < -0.5                 # ... and they do cover the box's depth
 
 
+class ShadedSphere(ExactSphere):
+    """The exact sphere with a position-dependent color; counts the points it shades."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.shaded = 0
+
+    def radiance(self, x, normals, view_dirs, features):
+        self.shaded += len(x)
+        return 0.5 + 0.4 * torch.sin(3.0 * x)
+
+
+@pytest.mark.parametrize("min_weight", [1e-4, 1e-2])
+def test_shading_only_weighted_samples_changes_colors_by_less_than_the_skipped_weight(min_weight):
+    o, d = _rays()
+    cfg = RenderConfig(64, 64, 4, bound_radius=1.0)
+    full_field, skip_field = ShadedSphere(), ShadedSphere()
+    bg = torch.tensor([1.0, 1.0, 1.0])
+    full = render_rays(full_field, torch.tensor(300.0), o, d, bg, cfg)
+    cfg.min_shade_weight = min_weight
+    skip = render_rays(skip_field, torch.tensor(300.0), o, d, bg, cfg)
+    n_samples = 4 * 128
+    assert full_field.shaded == n_samples and 0 < skip_field.shaded < n_samples / 4
+    # every skipped sample shows the background: at most its weight times |color - background| <= 0.9
+    assert float((skip["color"] - full["color"]).abs().max()) <= 0.9 * 128 * min_weight
+    assert torch.equal(skip["weight_sum"], full["weight_sum"]) and torch.equal(skip["depth"], full["depth"])
+
+
 def test_near_far_box_is_the_slab_intersection():
     lo, hi = torch.tensor([-1.0, -0.5, -0.25]), torch.tensor([1.0, 0.5, 0.25])
     o = torch.tensor([[-3.0, 0.0, 0.0], [0.0, 0.0, 0.0], [-3.0, 0.6, 0.0], [-3.0, -3.0, 0.0]])

@@ -35,6 +35,8 @@ class RenderConfig:
     min_transmittance: float = 1e-3   # occupancy marching: samples behind this transmittance are skipped
     sample_in_box: bool = False       # hierarchical sampler: spread the samples over the ray's part inside
                                       # the field's surface box (when it has one), not the whole sphere chord
+    min_shade_weight: float = 0.0     # > 0: radiance only at samples of larger compositing weight (the
+                                      # others show the background: a color error below their weight)
 
 
 def _section_alpha(prev_sdf: torch.Tensor, next_sdf: torch.Tensor, inv_s: torch.Tensor | float) -> torch.Tensor:
@@ -94,6 +96,19 @@ def _eikonal(grad: torch.Tensor, relax: torch.Tensor) -> torch.Tensor:
     return ((grad.norm(dim=-1) - 1.0).square() * relax).sum() / (relax.sum() + 1e-5)
 
 
+def shade(field: SurfaceField, x: torch.Tensor, grad: torch.Tensor, dirs: torch.Tensor, feat: torch.Tensor,
+          weights: torch.Tensor, background: torch.Tensor, min_weight: float) -> torch.Tensor:
+    """Radiance (N, 3) of N samples (points, SDF gradients, unit ray directions, features) with
+    compositing weights (N,): evaluated by the field where the weight exceeds ``min_weight``
+    (everywhere when it is 0), the background color elsewhere, so a skipped sample changes its
+    pixel by less than its weight (and passes no gradient to its opacity)."""
+    if min_weight <= 0.0:
+        return field.radiance(x, grad, dirs, feat)
+    keep = (weights.detach() > min_weight).nonzero()[:, 0]
+    rgb = background.to(grad.dtype)[None, :].expand(x.shape[0], 3)
+    return rgb.index_copy(0, keep, field.radiance(x[keep], grad[keep], dirs[keep], feat[keep]))
+
+
 def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor, dirs: torch.Tensor,
                 background: torch.Tensor, cfg: RenderConfig, *, cos_anneal_ratio: float = 1.0,
                 perturb: bool = False, generator: torch.Generator | None = None,
@@ -134,9 +149,10 @@ def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor,
     flat = pts.reshape(-1, 3)
     dirs_s = dirs[:, None, :].expand(-1, n_s, -1).reshape(-1, 3)
     sdf, grad, feat = field.sdf_gradient(flat, create_graph=create_graph)
-    rgb = field.radiance(flat, grad, dirs_s, feat).reshape(n_r, n_s, 3)
     alpha = _neus_alpha(sdf, grad, dirs_s, dists.reshape(-1), inv_s, cos_anneal_ratio).reshape(n_r, n_s)
     weights = alpha_to_weights(alpha)
+    rgb = shade(field, flat, grad, dirs_s, feat, weights.reshape(-1), background, cfg.min_shade_weight
+                ).reshape(n_r, n_s, 3)
     weight_sum = weights.sum(-1)
     color = (weights[..., None] * rgb).sum(1) + (1.0 - weight_sum)[:, None] * background[None, :]
     relax = (flat.norm(dim=-1) < 1.2 * cfg.bound_radius).to(grad.dtype)
@@ -184,9 +200,9 @@ def render_rays_marched(field: SurfaceField, inv_s: torch.Tensor, origins: torch
     ri, si = keep.nonzero(as_tuple=True)
     x, d = pts[ri, si], dirs[ri]
     sdf, grad, feat = field.sdf_gradient(x, create_graph=create_graph)
-    rgb = field.radiance(x, grad, d, feat)
     a = _neus_alpha(sdf, grad, d, torch.full_like(sdf, dt), inv_s, cos_anneal_ratio)
     w = alpha_to_weights(torch.zeros(z.shape, dtype=a.dtype, device=z.device).index_put((ri, si), a))[ri, si]
+    rgb = shade(field, x, grad, d, feat, w, background, cfg.min_shade_weight)
     zeros = torch.zeros(n_r, dtype=a.dtype, device=z.device)
     weight_sum = zeros.index_add(0, ri, w)
     unit_n = grad / grad.norm(dim=-1, keepdim=True).clamp_min(1e-9)
