@@ -257,6 +257,33 @@ def test_resume_continues_bit_for_bit(tmp_path, occupancy_res, sparse_from):
     assert strip == [{k: v for k, v in h.items() if k not in ("wall_s", "cpu_s")} for h in resumed.history]
 
 
+def test_training_draws_only_rays_that_cross_the_grid_box(tmp_path, monkeypatch):
+    import ltcli.neus.trainer as trainer_mod
+
+    drawn = []
+
+    def spy(field, inv_s, origins, dirs, *args, **kw):
+        drawn.append((origins, dirs))
+        return render_rays(field, inv_s, origins, dirs, *args, **kw)
+
+    monkeypatch.setattr(trainer_mod, "render_rays", spy)
+    vs = scene.views(4, 12)
+    bank = RayBank.from_views(vs)
+    cfg = _tiny_cfg(1)
+    cfg.field.aabb = ((-0.3, -0.3, -0.3), (0.3, 0.3, 0.3))         # a box smaller than the views' footprint
+    cfg.render.sample_in_box = True
+    tr = Trainer(cfg, bank, [], scene.WHITE, tmp_path, progress=False)
+    near, far = near_far_box(bank.origins, bank.dirs, torch.tensor([-0.3] * 3), torch.tensor([0.3] * 3))
+    crossing = far > near
+    assert 0 < int(crossing.sum()) < len(bank)
+    assert torch.equal(tr.ray_pool, crossing.nonzero()[:, 0])
+    tr.train_step()
+    n, f = near_far_box(*drawn[0], torch.tensor([-0.3] * 3), torch.tensor([0.3] * 3))
+    assert len(n) == cfg.batch_rays and bool((f > n).all())
+    cfg.render.sample_in_box = False                               # the sphere chord: every ray may see the surface
+    assert Trainer(cfg, bank, [], scene.WHITE, tmp_path, progress=False).ray_pool is None
+
+
 def test_resume_refuses_a_checkpoint_of_another_configuration(tmp_path):
     vs = scene.views(2, 8)
     bank = RayBank.from_views(vs)

@@ -26,6 +26,7 @@ from ltcli.neus.model import NeuSModel
 from ltcli.neus.occupancy import OccupancyGrid
 from ltcli.neus.optim import RowAdam
 from ltcli.neus.renderer import render_rays
+from ltcli.neus.sampling import near_far_box
 from ltcli.metrics.image import psnr
 from ltcli.neus.report import save_curve_png, save_validation_png
 from ltcli.neus.schedule import cos_anneal_ratio, lr_factor
@@ -80,6 +81,7 @@ class Trainer:
                if cfg.render.occupancy_res > 0 else None)
         self.model = NeuSModel(field, cfg.init_variance, occ).to(self.device)
         self.optims = self._optimizers()
+        self.ray_pool = self._informative_rays()
         self.gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.step = 0
         self.history: list[dict] = []
@@ -88,6 +90,19 @@ class Trainer:
         self.early_stopped = False
         self.wall_s = 0.0
         self.cpu_s = 0.0
+
+    def _informative_rays(self) -> torch.Tensor | None:
+        """Indices (K,) of the training rays that cross the field's surface box when the sampler
+        keeps to the box (``render.sample_in_box`` or occupancy marching): the others render the
+        background whatever the field holds, so they teach it nothing. None: draw from all rays."""
+        box = self.model.field.surface_box()
+        if box is None or not (self.cfg.render.sample_in_box or self.model.occupancy is not None):
+            return None
+        near, far = near_far_box(self.train_rays.origins, self.train_rays.dirs, box[0], box[1])
+        pool = (far > near).nonzero()[:, 0]
+        if pool.numel() == 0:
+            raise LtraceError("no training ray crosses the field's box (cameras looking away from the scene?)")
+        return pool
 
     def _optimizers(self) -> list[torch.optim.Optimizer]:
         """Adam (betas 0.9, 0.99) over the networks at ``lr`` and over each table at its own rate;
@@ -149,7 +164,11 @@ class Trainer:
         occ = self.model.occupancy
         if occ is not None and self.step >= round(cfg.occ_warmup * cfg.iters) and self.step % cfg.occ_every == 0:
             occ.update(self.model.field, float(self.model.inv_s().detach()))
-        idx = torch.randint(len(rays), (cfg.batch_rays,), generator=self.gen, device=self.device)
+        pool = self.ray_pool
+        idx = torch.randint(len(rays) if pool is None else len(pool), (cfg.batch_rays,), generator=self.gen,
+                            device=self.device)
+        if pool is not None:
+            idx = pool[idx]
         rgb, alpha = rays.rgb[idx], rays.alpha[idx]
         out = render_rays(self.model.field, self.model.inv_s(), rays.origins[idx], rays.dirs[idx], self.background,
                           cfg.render, cos_anneal_ratio=cos_anneal_ratio(self.step, cfg.iters, cfg.anneal_frac),
