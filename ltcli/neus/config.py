@@ -80,11 +80,15 @@ def preset(name: str) -> TrainConfig:
         # 1024 rays of 32 + 32 samples in the grid box (was 512 rays of 48 + 48 over the sphere chord):
         # blocks, 100 views at 128x128, 600 steps: same quality per ray seen, 1.5x the rays per second
         # (README "Geometry": the batch and sample ablation)
+        # training rays drawn only among those crossing the box, radiance only at samples of weight
+        # > 1e-4, color features at 48^3 + 96^3 (was 96^3): blocks, 600 steps: test PSNR 32.15 -> 34.94 dB,
+        # Chamfer 0.0213 -> 0.0184, NC 0.858 -> 0.876 in 0.75x the time (README "Geometry")
         return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048,
-                           smooth_weight=0.05, mask_weight=1.0,
-                           ckpt_every=100, field=FieldConfig(kind="grid", prior_resolution=96),
-                           render=RenderConfig(n_samples=32, n_importance=32, up_sample_steps=2, sample_in_box=True))
+                           smooth_weight=0.05, mask_weight=1.0, ckpt_every=100,
+                           field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96)),
+                           render=RenderConfig(n_samples=32, n_importance=32, up_sample_steps=2, sample_in_box=True,
+                                               min_shade_weight=1e-4))
     if name == "paper":
         return TrainConfig(preset="paper", iters=150_000, batch_rays=1024, lr=5e-4, lr_grid=5e-4, lr_sdf=5e-4,
                            field=FieldConfig(kind="mlp"), render=RenderConfig(64, 64, 4), val_every=5000,
