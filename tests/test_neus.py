@@ -284,6 +284,21 @@ def test_training_draws_only_rays_that_cross_the_grid_box(tmp_path, monkeypatch)
     assert Trainer(cfg, bank, [], scene.WHITE, tmp_path, progress=False).ray_pool is None
 
 
+@pytest.mark.parametrize("second_val, levels", [(20.01, 2), (21.0, 3)])
+def test_finer_levels_are_activated_only_while_validation_improves(tmp_path, monkeypatch, second_val, levels):
+    vs = scene.views(2, 8)
+    cfg = _tiny_cfg(8)
+    cfg.field.sdf_resolutions, cfg.field.coarse_to_fine = (6, 12, 24), 0.5     # levels due at steps 2 and 4
+    tr = Trainer(cfg, RayBank.from_views(vs), vs[:1], scene.WHITE, tmp_path, progress=False)
+    vals = iter([20.0, second_val])
+    seen = []
+    monkeypatch.setattr(tr, "validate", lambda: seen.append(tr.step) or next(vals))
+    tr.train()
+    assert seen == [2, 4]                          # validated before each activation only (val_every 0)
+    assert int(tr.model.field.n_active) == levels  # +0.01 dB < min_delta_db 0.05: the 24^3 level stays off
+    assert [h["step"] for h in tr.history if "val_psnr" in h] == [2, 4]
+
+
 def test_resume_refuses_a_checkpoint_of_another_configuration(tmp_path):
     vs = scene.views(2, 8)
     bank = RayBank.from_views(vs)

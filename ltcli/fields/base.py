@@ -52,5 +52,13 @@ class SurfaceField(nn.Module):
         gradient is a sparse COO tensor over rows (updated by a lazy Adam). None by default."""
         return []
 
+    def scheduled_levels(self, step: int, total: int) -> int:
+        """Resolution levels the coarse-to-fine schedule activates at ``step`` of ``total`` (1: the
+        field has no levels; the default)."""
+        return 1
+
+    def stop_growth(self) -> None:
+        """Activate no further resolution level (default: nothing to stop)."""
+
     def set_progress(self, step: int, total: int) -> None:
         """Coarse-to-fine hook, called by the trainer before each step (default: nothing)."""

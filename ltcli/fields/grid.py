@@ -55,6 +55,7 @@ class GridField(SurfaceField):
         layers.append(nn.Linear(d_in, 3))
         self.decoder = nn.Sequential(*layers)
         self.register_buffer("n_active", torch.tensor(len(self.sdf_resolutions)))
+        self.register_buffer("max_levels", torch.tensor(len(self.sdf_resolutions)))
         self.prior_resolution = int(prior_resolution)
         self.register_buffer("prior", torch.zeros(max(self.prior_resolution, 0) ** 3, 1))
 
@@ -93,14 +94,21 @@ class GridField(SurfaceField):
         return sdf + [(p, "feature", 1.0, self._sparse(r)) for p, r in zip(self.color_levels, self.color_resolutions)]
 
     # --------------------------------------------------------------- coarse to fine
-    def set_progress(self, step: int, total: int) -> None:
-        """Unlock SDF level l (0-based) once ``step >= total * coarse_to_fine * l / (L - 1)``."""
+    def scheduled_levels(self, step: int, total: int) -> int:
+        """SDF levels due at ``step``: level l (0-based) once ``step >= total * coarse_to_fine * l / (L - 1)``."""
         n = len(self.sdf_resolutions)
         if n == 1 or self.coarse_to_fine <= 0:
-            self.n_active.fill_(n)
-            return
+            return n
         frac = step / max(total, 1) / self.coarse_to_fine
-        self.n_active.fill_(min(n, 1 + int(frac * (n - 1))))
+        return min(n, 1 + int(frac * (n - 1)))
+
+    def set_progress(self, step: int, total: int) -> None:
+        """Activate the scheduled SDF levels, up to the cap :meth:`stop_growth` set (none until then)."""
+        self.n_active.fill_(min(self.scheduled_levels(step, total), int(self.max_levels)))
+
+    def stop_growth(self) -> None:
+        """Keep the resolution where it is: no further SDF level is activated (saved with the model)."""
+        self.max_levels.fill_(int(self.n_active))
 
     def _unit(self, x: torch.Tensor) -> torch.Tensor:
         lo, hi = self.aabb[0], self.aabb[1]

@@ -88,6 +88,7 @@ class Trainer:
         self.best_val = -math.inf
         self.stale = 0
         self.early_stopped = False
+        self.growth_val: float | None = None      # validation PSNR when the last finer level was activated
         self.wall_s = 0.0
         self.cpu_s = 0.0
 
@@ -125,7 +126,7 @@ class Trainer:
         """Everything needed to continue bit for bit."""
         return {"step": self.step, "model": self.model.state_dict(), "optim": [o.state_dict() for o in self.optims],
                 "generator": self.gen.get_state(), "history": self.history, "best_val": self.best_val,
-                "stale": self.stale, "early_stopped": self.early_stopped, "wall_s": self.wall_s, "cpu_s": self.cpu_s,
+                "stale": self.stale, "early_stopped": self.early_stopped, "growth_val": self.growth_val, "wall_s": self.wall_s, "cpu_s": self.cpu_s,
                 "config": self.cfg.to_dict()}
 
     def save_checkpoint(self) -> Path:
@@ -150,6 +151,7 @@ class Trainer:
         self.step, self.history = int(ck["step"]), list(ck["history"])
         self.best_val, self.stale = float(ck["best_val"]), int(ck["stale"])
         self.early_stopped, self.wall_s = bool(ck["early_stopped"]), float(ck["wall_s"])
+        self.growth_val = ck["growth_val"]
         self.cpu_s = float(ck["cpu_s"])
 
     # ------------------------------------------------------------------ one step
@@ -221,6 +223,27 @@ class Trainer:
                 save_validation_png(self.out_dir / "val" / f"step_{self.step:06d}.png", r, view.rgb.numpy())
         return float(np.mean(values)) if values else float("nan")
 
+    def _validate_and_record(self) -> float:
+        """Validate, log it in the history and the early-stop counter, redraw the curve."""
+        v = self.validate()
+        self.history.append({"step": self.step, "val_psnr": v, "wall_s": self.wall_s, "cpu_s": self.cpu_s})
+        self._after_validation(v)
+        save_curve_png(self.out_dir / "curve.png", self.history)
+        return v
+
+    def _gate_growth(self) -> None:
+        """Before a step that activates a finer level: validate, and stop the growth for good when
+        the validation PSNR has not gained ``min_delta_db`` since the previous activation."""
+        field, cfg = self.model.field, self.cfg
+        if (not cfg.grow_while_val_improves or not self.val_views or self.step == 0
+                or field.scheduled_levels(self.step, cfg.iters) <= field.scheduled_levels(self.step - 1, cfg.iters)):
+            return
+        v = self._validate_and_record()
+        if self.growth_val is not None and not v >= self.growth_val + cfg.min_delta_db:
+            field.stop_growth()
+        else:
+            self.growth_val = v
+
     def _after_validation(self, value: float) -> None:
         if value > self.best_val + self.cfg.min_delta_db:
             self.best_val, self.stale = value, 0
@@ -241,6 +264,7 @@ class Trainer:
         t0, wall0, c0, cpu0 = time.perf_counter(), self.wall_s, time.process_time(), self.cpu_s
         with bar:
             while self.step < stop_at and not self.early_stopped:
+                self._gate_growth()
                 terms = self.train_step()
                 self.wall_s = wall0 + time.perf_counter() - t0
                 self.cpu_s = cpu0 + time.process_time() - c0
@@ -248,10 +272,7 @@ class Trainer:
                     self.history.append({"step": self.step, "loss": terms["loss"], "psnr": terms["psnr"],
                                          "s": terms["s"], "wall_s": self.wall_s, "cpu_s": self.cpu_s})
                 if cfg.val_every > 0 and self.val_views and (self.step % cfg.val_every == 0 or self.step == cfg.iters):
-                    v = self.validate()
-                    self.history.append({"step": self.step, "val_psnr": v, "wall_s": self.wall_s, "cpu_s": self.cpu_s})
-                    self._after_validation(v)
-                    save_curve_png(self.out_dir / "curve.png", self.history)
+                    self._validate_and_record()
                 if cfg.ckpt_every > 0 and self.step % cfg.ckpt_every == 0:
                     self.save_checkpoint()
                 bar.update(self.step, terms, self.best_val)
