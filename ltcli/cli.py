@@ -242,6 +242,8 @@ def extract_mesh_cmd(
     resolution: int = typer.Option(256, "--resolution", min=16, help="Marching-cubes samples per axis."),
     grid_resolution: int = typer.Option(128, "--grid-resolution", min=2, help="Samples per axis of the saved SDF grid."),
     largest_component: bool = typer.Option(False, "--largest-component", help="Keep only the largest connected piece."),
+    observed_only: bool = typer.Option(False, "--observed-only", help="Keep only the faces some training camera sees "
+                                       "(drops surface no image constrains, e.g. the visual hull behind the object)."),
     fmt: str = typer.Option("ply", "--format", help="ply, obj or glb."),
     colors: bool = typer.Option(True, "--colors/--no-colors", help="Vertex colors from the radiance field."),
     original_units: bool = typer.Option(False, "--original-units", help="Also write the mesh in the dataset's original frame and units."),
@@ -253,7 +255,8 @@ def extract_mesh_cmd(
 
     ws = resolve_target(target, workspace)
     art = extract_mesh.run(ws, {"resolution": resolution, "grid_resolution": grid_resolution,
-                                "largest_component": largest_component, "format": fmt, "colors": colors,
+                                "largest_component": largest_component, "observed_only": observed_only,
+                                "format": fmt, "colors": colors,
                                 "original_units": original_units, "from": from_, "force": force})
     m = art.metrics
     line = f"{art.path}: {m['vertices']} vertices, {m['faces']} faces"

@@ -6,6 +6,8 @@ Payload: ``mesh.<fmt>`` (normalized frame; vertex normals, optional vertex color
 with ``sdf_grid.json``, ``turntable.png``. Metrics against the dataset's ground-truth mesh
 (``ltcli.metrics.mesh``) when it has one: over the whole meshes and, as ``observed_*``, over
 the surface the training cameras see (``observed_fraction_pred`` / ``_gt``: how much that is).
+With ``observed_only`` the mesh keeps only the faces some training camera sees (an open mesh of
+what the images constrain; the metrics then score that mesh).
 """
 
 from __future__ import annotations
@@ -20,11 +22,12 @@ from ltcli.errors import LtraceError
 from ltcli.io.images import write_png
 from ltcli.meshing import extract_mesh, sample_grid, save_mesh_file, turntable, vertex_colors
 from ltcli.metrics.mesh import mesh_metrics
+from ltcli.metrics.observed import crop_to_observed
 from ltcli.sdf.neural import load_surface_sdf
 from ltcli.workspace import Artifact, Workspace
 
-DEFAULTS = {"resolution": 256, "grid_resolution": 128, "largest_component": False, "format": "ply",
-            "colors": True, "original_units": False}
+DEFAULTS = {"resolution": 256, "grid_resolution": 128, "largest_component": False, "observed_only": False,
+            "format": "ply", "colors": True, "original_units": False}
 GRID_BOUND = 1.0
 
 
@@ -52,6 +55,7 @@ def run(ws: Workspace, params: dict) -> Artifact:
     stage, version = ds_ref.split("/")
     dataset = ws.get(stage, version)
     ds = Dataset(dataset)
+    train_cams = [v.camera for v in ds.split("train")]
     sdf = load_surface_sdf(surface.path)
     cfg = json.loads(surface.file("config.json").read_text())
     lo, hi = (np.array(c, np.float64) for c in cfg["field"]["aabb"]) if cfg["field"]["kind"] == "grid" else \
@@ -62,6 +66,12 @@ def run(ws: Workspace, params: dict) -> Artifact:
         out = run.dir
         with run.timer("marching_cubes"):
             mesh = extract_mesh(sdf, int(p["resolution"]), lo, hi, largest_component=bool(p["largest_component"]))
+        if p["observed_only"]:
+            with run.timer("observed_crop"):
+                try:
+                    mesh = crop_to_observed(mesh, train_cams)
+                except ValueError:
+                    raise LtraceError("extract-mesh --observed-only: no face of the mesh is seen by a training camera") from None
         if p["colors"]:
             with run.timer("colors"):
                 mesh.visual.vertex_colors = vertex_colors(mesh, sdf.radiance)
@@ -89,7 +99,7 @@ def run(ws: Workspace, params: dict) -> Artifact:
                 gt = trimesh.load(ds.gt_mesh_path, force="mesh")
                 pred = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
                 m = mesh_metrics(pred, gt)
-                seen = mesh_metrics(pred, gt, cameras=[v.camera for v in ds.split("train")])
+                seen = mesh_metrics(pred, gt, cameras=train_cams)
             run.metrics.update(m.to_dict())
             run.metrics.update({k if k.startswith("observed_") else f"observed_{k}": v
                                 for k, v in seen.to_dict().items() if k not in ("gt_diagonal", "threshold", "n_samples")})

@@ -177,3 +177,14 @@ def test_observed_surface_stops_at_the_image_border():
     assert m.observed_fraction_gt == pytest.approx(1.0 / 9.6, abs=0.01)
     with pytest.raises(LtraceError, match="observe none"):
         mesh_metrics(gt, gt, n_samples=2000, cameras=[_top_down_camera(-5.0, 0.1)])   # below, looking down
+
+
+def test_crop_to_observed_keeps_the_faces_a_camera_sees():
+    from ltcli.metrics.observed import crop_to_observed
+
+    slab = _slab(0.2)
+    top = crop_to_observed(slab, [_top_down_camera(5.0, 0.25)])
+    assert top.area == pytest.approx(4.0) and np.allclose(top.face_normals, [0.0, 0.0, 1.0])
+    assert len(top.vertices) == 4                                    # unreferenced corners dropped
+    with pytest.raises(ValueError, match="no face"):
+        crop_to_observed(slab, [_top_down_camera(-5.0, 0.1)])

@@ -44,3 +44,13 @@ def observed_mask(mesh: trimesh.Trimesh, points: np.ndarray, cameras: list[Camer
         _, t, _ = caster.first_hit(np.broadcast_to(cam.center, delta.shape), delta / dist[:, None])
         seen[todo] = t >= dist - tol
     return seen
+
+
+def crop_to_observed(mesh: trimesh.Trimesh, cameras: list[Camera], *, tol: float = DEFAULT_TOLERANCE) -> trimesh.Trimesh:
+    """The faces of ``mesh`` whose centroid at least one of ``cameras`` sees (:func:`observed_mask`),
+    as a new mesh (unreferenced vertices dropped, vertex attributes kept). Raises ValueError when
+    no face is seen."""
+    seen = observed_mask(mesh, mesh.triangles_center, cameras, tol=tol)
+    if not seen.any():
+        raise ValueError("no face of the mesh is seen by the cameras")
+    return mesh.submesh([np.flatnonzero(seen)], append=True)
