@@ -299,25 +299,6 @@ def test_finer_levels_are_activated_only_while_validation_improves(tmp_path, mon
     assert [h["step"] for h in tr.history if "val_psnr" in h] == [2, 4]
 
 
-def test_normal_change_prior_is_the_analytic_one_on_a_sphere(tmp_path):
-    tr = Trainer(_tiny_cfg(1, curvature_step=0.05), RayBank.from_views(scene.views(2, 8)), [], scene.WHITE, tmp_path,
-                 progress=False)
-    tr.model.field = ExactSphere()
-    o, d = _rays()
-    t = _analytic_depth(o, d)
-    hit = torch.isfinite(t)
-    out = {"weight_sum": hit.float(), "depth": torch.where(hit, t, torch.zeros_like(t))}
-    g = torch.Generator().set_state(tr.gen.get_state())
-    got = float(tr._normal_change(o, d, out))
-    x = (o + d * out["depth"][:, None])[hit]
-    step = torch.randn(x.shape, generator=g)
-    step = step / step.norm(dim=-1, keepdim=True) * 0.05
-    n0, n1 = x / x.norm(dim=-1, keepdim=True), (x + step) / (x + step).norm(dim=-1, keepdim=True)
-    assert got == pytest.approx(float((n0 - n1).square().sum(-1).mean()), rel=1e-5) and got > 1e-4
-    out["weight_sum"] = torch.zeros(4)                             # no surface point: no prior
-    assert float(tr._normal_change(o, d, out)) == 0.0
-
-
 def test_resume_refuses_a_checkpoint_of_another_configuration(tmp_path):
     vs = scene.views(2, 8)
     bank = RayBank.from_views(vs)

@@ -35,8 +35,6 @@ class TrainConfig:
     eikonal_random_points: int = 0            # extra uniform points in the box for the eikonal term
     mask_weight: float = 0.1
     smooth_weight: float = 0.0                # grid smoothness prior (grid fields only)
-    curvature_weight: float = 0.0             # normal change over curvature_step at the rendered surface points
-    curvature_step: float = 0.01              # ... offset length (normalized world units; ~1 finest voxel)
     color_loss_on: str = "all"                # "all" pixels (composited on the background) | "mask"
     loss_space: str = "linear"                # color loss on "linear" radiance or "srgb"-encoded (as scored)
     occ_every: int = 16                       # occupancy grid (render.occupancy_res > 0): refresh period

@@ -195,10 +195,6 @@ class Trainer:
             mask_loss = F.binary_cross_entropy(out["weight_sum"].clamp(1e-3, 1 - 1e-3), alpha.clamp(0, 1))
             loss = loss + cfg.mask_weight * mask_loss
             terms["mask"] = float(mask_loss.detach())
-        if cfg.curvature_weight > 0:
-            curv = self._normal_change(rays.origins[idx], rays.dirs[idx], out)
-            loss = loss + cfg.curvature_weight * curv
-            terms["curvature"] = float(curv.detach())
         if cfg.smooth_weight > 0 and hasattr(self.model.field, "smoothness"):
             sm = self.model.field.smoothness(self.gen)
             loss = loss + cfg.smooth_weight * sm
@@ -212,21 +208,6 @@ class Trainer:
         mse = float((out["color"].detach().clamp(0, 1) - rgb).square().mean())
         terms.update(loss=float(loss.detach()), psnr=-10.0 * math.log10(max(mse, 1e-12)), s=float(self.model.inv_s().detach()))
         return terms
-
-    def _normal_change(self, origins: torch.Tensor, dirs: torch.Tensor, out: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Mean squared change of the unit SDF normal between each rendered surface point (rays of
-        opacity > 0.5, at their expected depth, no gradient through the point) and a point
-        ``curvature_step`` away in a random direction: a curvature prior against voxel-scale bumps."""
-        hit = out["weight_sum"].detach() > 0.5
-        if not bool(hit.any()):
-            return origins.new_zeros(())
-        x = (origins + dirs * out["depth"].detach()[:, None])[hit]
-        step = torch.randn(x.shape, generator=self.gen, device=x.device)
-        step = step / step.norm(dim=-1, keepdim=True).clamp_min(1e-9) * self.cfg.curvature_step
-        field = self.model.field
-        n0 = F.normalize(field.sdf_gradient(x, create_graph=True)[1], dim=-1)
-        n1 = F.normalize(field.sdf_gradient(x + step, create_graph=True)[1], dim=-1)
-        return (n0 - n1).square().sum(-1).mean()
 
     # ------------------------------------------------------------------ validation
     def validate(self) -> float:
