@@ -230,3 +230,12 @@ def test_grid_field_sparse_gradients_equal_the_dense_ones():
     for (dense, _), (sparse, is_sparse) in zip(*grads):
         assert sparse.is_sparse == is_sparse and not dense.is_sparse
         assert torch.allclose(sparse.to_dense() if is_sparse else sparse, dense, atol=1e-6)
+
+
+def test_grid_field_loads_a_state_saved_before_color_levels_and_the_growth_cap():
+    f = build_field(FieldConfig(kind="grid", sdf_resolutions=(4, 8), color_resolutions=(4,)))
+    old = {k: v for k, v in f.state_dict().items() if k != "max_levels"}
+    old["color_grid"] = torch.full_like(old.pop("color_levels.0"), 0.25)   # the single grid's old name
+    g = build_field(FieldConfig(kind="grid", sdf_resolutions=(4, 8), color_resolutions=(4,)))
+    g.load_state_dict(old)
+    assert bool((g.color_levels[0] == 0.25).all()) and int(g.max_levels) == 2

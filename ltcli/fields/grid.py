@@ -59,6 +59,13 @@ class GridField(SurfaceField):
         self.prior_resolution = int(prior_resolution)
         self.register_buffer("prior", torch.zeros(max(self.prior_resolution, 0) ** 3, 1))
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):                  # noqa: D102
+        # surfaces fitted before color levels and the growth cap: one color grid, no cap
+        if prefix + "color_grid" in state_dict:
+            state_dict[prefix + "color_levels.0"] = state_dict.pop(prefix + "color_grid")
+        state_dict.setdefault(prefix + "max_levels", torch.tensor(len(self.sdf_resolutions)))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def prior_nodes(self) -> torch.Tensor:
         """World positions (R^3, 3) of the prior grid's nodes (R = ``prior_resolution``), in the
         flat order ``(ix * R + iy) * R + iz``, node ``i`` at ``u = i / (R - 1)`` of the box."""
