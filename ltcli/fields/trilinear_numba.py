@@ -82,3 +82,11 @@ def trilerp_backward_rows(slot, res, u, g_val, g_grad, with_grad):
     for r in range(n_rows):
         slot[rows[r]] = -1
     return rows[:n_rows], vals[:n_rows]
+
+
+@njit(cache=True)
+def scatter_rows(d_table, rows, vals):
+    """``d_table[rows[k]] += vals[k]`` for every k (rows (K,), vals (K, C)), in order."""
+    for k in range(rows.shape[0]):
+        for c in range(vals.shape[1]):
+            d_table[rows[k], c] += vals[k, c]
