@@ -53,6 +53,19 @@ def trilerp_forward(table, res, u, with_grad):
     return val, grad
 
 
+@njit(inline="always", cache=True)
+def compact_row(slot, rows, n_rows, k):
+    """Position of table row ``k`` in the compact list ``rows[:n_rows]``, appended when new
+    (``slot`` (R^3,) int32 maps rows to positions, -1: absent) -> (position, new n_rows)."""
+    r = slot[k]
+    if r < 0:
+        r = n_rows
+        slot[k] = r
+        rows[r] = k
+        n_rows += 1
+    return r, n_rows
+
+
 @njit(cache=True)
 def trilerp_backward_rows(slot, res, u, g_val, g_grad, with_grad):
     """Table gradient of ``sum g_val * val + sum g_grad * grad`` (g_val (N, C), g_grad (N, C, 3)
@@ -68,12 +81,7 @@ def trilerp_backward_rows(slot, res, u, g_val, g_grad, with_grad):
         i2, f2, s2 = _axis(u[n, 2], res)
         for j in range(8):
             k, w, gx, gy, gz = _corner(j, i0, i1, i2, f0, f1, f2, s0, s1, s2, res)
-            r = slot[k]
-            if r < 0:
-                r = n_rows
-                slot[k] = r
-                rows[r] = k
-                n_rows += 1
+            r, n_rows = compact_row(slot, rows, n_rows, k)
             for c in range(c_dim):
                 acc = w * g_val[n, c]
                 if with_grad:

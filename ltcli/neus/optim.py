@@ -16,6 +16,7 @@ import torch
 from numba import njit
 
 from ltcli.fields.trilinear import row_slot
+from ltcli.fields.trilinear_numba import compact_row
 
 
 @njit(cache=True)
@@ -27,13 +28,7 @@ def _adam_rows(p, m, v, rows, vals, slot, lr, beta1, beta2, eps, bias1, bias2):
     g = np.zeros((n_in, c_dim), vals.dtype)
     n = 0
     for i in range(n_in):
-        r = rows[i]
-        s = slot[r]
-        if s < 0:
-            s = n
-            slot[r] = s
-            uniq[n] = r
-            n += 1
+        s, n = compact_row(slot, uniq, n, rows[i])
         for c in range(c_dim):
             g[s, c] += vals[i, c]
     step = lr / bias1
