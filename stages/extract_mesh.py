@@ -71,7 +71,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
                 try:
                     mesh = crop_to_observed(mesh, train_cams)
                 except ValueError:
-                    raise LtraceError("extract-mesh --observed-only: no face of the mesh is seen by a training camera") from None
+                    raise LtraceError("extract-mesh --observed-only: no face of the mesh is seen by a training "
+                                      "camera") from None
         if p["colors"]:
             with run.timer("colors"):
                 mesh.visual.vertex_colors = vertex_colors(mesh, sdf.radiance)

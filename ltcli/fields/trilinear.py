@@ -4,9 +4,10 @@ The grid is a flat table (R^3, C) indexed ``(ix * R + iy) * R + iz`` over node p
 ``u = i / (R - 1)`` of the unit cube. Value and spatial gradient are both linear in the 8
 corner values, ``val = sum_k w_k T[i_k]`` and ``grad = sum_k dw_k T[i_k]``, so one custom
 autograd function returns both and its backward is a single index-add of
-``w_k * dL/dval + dw_k . dL/dgrad`` into the table (dense, or sparse over the touched rows): the eikonal loss and normal-dependent
-terms train the table with first-order autograd only (no double backward, unlike
-``grid_sample``), and the autograd graph holds one node per lookup instead of dozens.
+``w_k * dL/dval + dw_k . dL/dgrad`` into the table (dense, or sparse over the touched rows): the
+eikonal loss and normal-dependent terms train the table with first-order autograd only (no double
+backward, unlike ``grid_sample``), and the autograd graph holds one node per lookup instead of
+dozens.
 Query points get no gradient (they are samples on rays, not parameters).
 """
 
@@ -110,7 +111,8 @@ class _TrilerpNumba(torch.autograd.Function):
         rows, vals = trilerp_backward_rows(row_slot(ctx.table_shape[0]), ctx.res, u.numpy(),
                                            g_val.contiguous().numpy(), gg, use_grad)
         if ctx.sparse:
-            return _table_grad(torch.from_numpy(rows), torch.from_numpy(vals), ctx.table_shape, True), None, None, None, None
+            d_table = _table_grad(torch.from_numpy(rows), torch.from_numpy(vals), ctx.table_shape, True)
+            return d_table, None, None, None, None
         d_table = torch.zeros(ctx.table_shape, dtype=u.dtype)
         scatter_rows(d_table.numpy(), rows, vals)
         return d_table, None, None, None, None

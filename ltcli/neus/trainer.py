@@ -116,7 +116,8 @@ class Trainer:
         for p, kind, scale, is_sparse in tables:
             group = {"params": [p], "base_lr": (cfg.lr_sdf if kind == "sdf" else cfg.lr_grid) * scale, "eps": 1e-15}
             (sparse if is_sparse else dense).append(group)
-        optims: list[torch.optim.Optimizer] = [torch.optim.Adam(groups + dense, lr=cfg.lr, betas=(0.9, 0.99), fused=True)]
+        optims: list[torch.optim.Optimizer] = [torch.optim.Adam(groups + dense, lr=cfg.lr, betas=(0.9, 0.99),
+                                                                fused=True)]
         if sparse:
             optims.append(RowAdam(sparse, lr=cfg.lr, betas=(0.9, 0.99)))
         return optims
@@ -126,8 +127,8 @@ class Trainer:
         """Everything needed to continue bit for bit."""
         return {"step": self.step, "model": self.model.state_dict(), "optim": [o.state_dict() for o in self.optims],
                 "generator": self.gen.get_state(), "history": self.history, "best_val": self.best_val,
-                "stale": self.stale, "early_stopped": self.early_stopped, "growth_val": self.growth_val, "wall_s": self.wall_s, "cpu_s": self.cpu_s,
-                "config": self.cfg.to_dict()}
+                "stale": self.stale, "early_stopped": self.early_stopped, "growth_val": self.growth_val,
+                "wall_s": self.wall_s, "cpu_s": self.cpu_s, "config": self.cfg.to_dict()}
 
     def save_checkpoint(self) -> Path:
         """Write ``checkpoint.pt`` atomically (temp file + rename)."""
