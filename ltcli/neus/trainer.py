@@ -239,7 +239,9 @@ class Trainer:
         if (not cfg.grow_while_val_improves or not self.val_views or self.step == 0
                 or field.scheduled_levels(self.step, cfg.iters) <= field.scheduled_levels(self.step - 1, cfg.iters)):
             return
-        v = self._validate_and_record()
+        last = next((h for h in reversed(self.history) if "val_psnr" in h), None)
+        # a periodic validation of this very state (the step before) is reused, not rendered again
+        v = last["val_psnr"] if last is not None and last["step"] == self.step else self._validate_and_record()
         if self.growth_val is not None and not v >= self.growth_val + cfg.min_delta_db:
             field.stop_growth()
         else:
