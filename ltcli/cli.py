@@ -242,6 +242,10 @@ def extract_mesh_cmd(
     resolution: int = typer.Option(256, "--resolution", min=16, help="Marching-cubes samples per axis."),
     grid_resolution: int = typer.Option(128, "--grid-resolution", min=2, help="Samples per axis of the saved SDF grid."),
     largest_component: bool = typer.Option(False, "--largest-component", help="Keep only the largest connected piece."),
+    smooth: float = typer.Option(0.006, "--smooth", min=0.0,
+                                 help="Gaussian sigma applied to the SDF samples before marching cubes, in "
+                                 "normalized-frame units (the scene fits the unit sphere); 0: off. The default is "
+                                 "about half the fast preset's finest SDF voxel (removes its voxel-scale bumps)."),
     observed_only: bool = typer.Option(False, "--observed-only", help="Keep only the faces some training camera sees "
                                        "(drops surface no image constrains, e.g. the visual hull behind the object)."),
     fmt: str = typer.Option("ply", "--format", help="ply, obj or glb."),
@@ -255,8 +259,8 @@ def extract_mesh_cmd(
 
     ws = resolve_target(target, workspace)
     art = extract_mesh.run(ws, {"resolution": resolution, "grid_resolution": grid_resolution,
-                                "largest_component": largest_component, "observed_only": observed_only,
-                                "format": fmt, "colors": colors,
+                                "largest_component": largest_component, "smooth": smooth,
+                                "observed_only": observed_only, "format": fmt, "colors": colors,
                                 "original_units": original_units, "from": from_, "force": force})
     m = art.metrics
     line = f"{art.path}: {m['vertices']} vertices, {m['faces']} faces"

@@ -5,6 +5,12 @@ time (``slab`` slices plus one shared slice), each slab is meshed by scikit-imag
 cubes, and the slab meshes are joined by merging the identical vertices of the shared slices.
 Frames: the box and the vertices are in the SDF's frame (the normalized world frame for fitted
 surfaces); grid index (i, j, k) sits at ``lo + (hi - lo) * (i, j, k) / (res - 1)``.
+
+Optional smoothing: the samples are low-passed by a Gaussian of standard deviation ``smooth``
+(SDF-frame units) before marching cubes. Each slab is sampled with a halo of the kernel's radius,
+so the result equals filtering the whole grid at once (``scipy.ndimage.gaussian_filter``, mode
+"nearest"). A trilinear SDF grid's zero set has kinks and bumps at the scale of its voxels that
+marching cubes at a finer resolution reproduces; a sigma of about half that voxel removes them.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import trimesh
+from scipy.ndimage import gaussian_filter
 from skimage.measure import marching_cubes
 
 from ltcli.errors import LtraceError
@@ -25,24 +32,32 @@ def _axis(lo: np.ndarray, hi: np.ndarray, res: int, k: int) -> np.ndarray:
     return np.linspace(lo[k], hi[k], res)
 
 
-def sdf_slabs(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, slab: int = 32
+def sdf_slabs(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, slab: int = 32, smooth: float = 0.0
               ) -> Iterator[tuple[int, np.ndarray]]:
     """Yield (x0, values (n, res, res) float32 indexed [x, y, z]) covering x-slices x0..x0+n-1,
-    consecutive slabs sharing one slice; sampled in float32 chunks of one slice at a time."""
+    consecutive slabs sharing one slice; sampled in float32 chunks of one slice at a time.
+    ``smooth`` > 0: Gaussian-filtered with that sigma (SDF-frame units; see the module docstring)."""
     if res < 2:
         raise LtraceError(f"grid resolution must be >= 2, got {res}")
+    if not smooth >= 0:
+        raise LtraceError(f"the smoothing sigma must be >= 0, got {smooth}")
     xs, ys, zs = (_axis(lo, hi, res, k) for k in range(3))
     yy, zz = np.meshgrid(ys, zs, indexing="ij")
     plane = np.stack([yy.ravel(), zz.ravel()], -1).astype(np.float32)
+    sigma = smooth * (res - 1) / (np.asarray(hi, np.float64) - np.asarray(lo, np.float64))   # voxels per axis
+    halo = int(4.0 * sigma[0] + 0.5) if smooth > 0 else 0     # gaussian_filter's kernel radius (truncate 4)
     x0 = 0
     while x0 < res - 1:
         x1 = min(res - 1, x0 + slab)
-        vals = np.empty((x1 - x0 + 1, res, res), np.float32)
-        for i, x in enumerate(xs[x0:x1 + 1]):
+        a, b = max(0, x0 - halo), min(res - 1, x1 + halo)
+        vals = np.empty((b - a + 1, res, res), np.float32)
+        for i, x in enumerate(xs[a:b + 1]):
             pts = np.concatenate([np.full((plane.shape[0], 1), x, np.float32), plane], 1)
             vals[i] = sdf(torch.from_numpy(pts)).numpy().reshape(res, res)
         if not np.isfinite(vals).all():
             raise LtraceError("the SDF returned NaN or inf values; the surface checkpoint is broken")
+        if smooth > 0:
+            vals = gaussian_filter(vals, tuple(sigma), mode="nearest")[x0 - a:x1 - a + 1]
         yield x0, vals
         x0 = x1
 
@@ -55,17 +70,20 @@ def sample_grid(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, out: np.ndar
 
 
 def extract_mesh(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, *, level: float = 0.0, slab: int = 32,
-                 largest_component: bool = False, grid_out: np.ndarray | None = None) -> trimesh.Trimesh:
-    """Marching cubes of ``sdf`` = ``level`` over the box [lo, hi] at res^3 samples.
+                 largest_component: bool = False, grid_out: np.ndarray | None = None,
+                 smooth: float = 0.0) -> trimesh.Trimesh:
+    """Marching cubes of ``sdf`` = ``level`` over the box [lo, hi] at res^3 samples, optionally
+    Gaussian-smoothed with sigma ``smooth`` (SDF-frame units).
 
     Faces are oriented outward (normals point to increasing SDF); vertex normals are the
-    normalized SDF gradient at the vertices. ``grid_out`` (res, res, res), if given, receives the
-    samples in [z, y, x] order (``ltcli.sdf.GridSDF`` layout; may be a ``np.memmap``).
+    normalized SDF gradient at the vertices, or with ``smooth`` the mesh's own (area-weighted
+    face normals, the smoothed surface's). ``grid_out`` (res, res, res), if given, receives the
+    (smoothed) samples in [z, y, x] order (``ltcli.sdf.GridSDF`` layout; may be a ``np.memmap``).
     Raises LtraceError when the level set is empty."""
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     spacing = (hi - lo) / (res - 1)
     verts, faces, n_v = [], [], 0
-    for x0, vals in sdf_slabs(sdf, res, lo, hi, slab):
+    for x0, vals in sdf_slabs(sdf, res, lo, hi, slab, smooth):
         if grid_out is not None:
             grid_out[:, :, x0:x0 + vals.shape[0]] = vals.transpose(2, 1, 0)
         if vals.min() > level or vals.max() < level:
@@ -84,6 +102,9 @@ def extract_mesh(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, *, level: f
     if largest_component:
         parts = mesh.split(only_watertight=False)
         mesh = max(parts, key=lambda m: len(m.faces))
+    if smooth > 0:
+        mesh.vertex_normals = np.array(mesh.vertex_normals)     # computed from the (outward) faces
+        return mesh
     g = sdf.gradient(torch.from_numpy(np.asarray(mesh.vertices, np.float32))).numpy().astype(np.float64)
     mesh.vertex_normals = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
     return mesh

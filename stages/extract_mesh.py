@@ -26,7 +26,10 @@ from ltcli.metrics.observed import crop_to_observed
 from ltcli.sdf.neural import load_surface_sdf
 from ltcli.workspace import Artifact, Workspace
 
-DEFAULTS = {"resolution": 256, "grid_resolution": 128, "largest_component": False, "observed_only": False,
+#: smooth 0.006 (Gaussian sigma before marching cubes) against 0, meshes of the 2000-step geometry bench:
+#: NC 0.889 -> 0.909 (blocks), 0.939 -> 0.952 (thin), 0.871 -> 0.893 (glossy), Chamfer about 2 % higher
+DEFAULTS = {"resolution": 256, "grid_resolution": 128, "largest_component": False, "smooth": 0.006,
+            "observed_only": False,
             "format": "ply", "colors": True, "original_units": False}
 GRID_BOUND = 1.0
 
@@ -38,6 +41,8 @@ def _params(params: dict) -> dict:
     p = {**DEFAULTS, **params}
     if p["format"] not in ("ply", "obj", "glb"):
         raise LtraceError(f"--format must be ply, obj or glb, got '{p['format']}'")
+    if not float(p["smooth"]) >= 0:
+        raise LtraceError(f"--smooth must be >= 0, got {p['smooth']}")
     if int(p["resolution"]) < 16 or int(p["grid_resolution"]) < 2:
         raise LtraceError("--resolution must be >= 16 and --grid-resolution >= 2")
     return p
@@ -65,7 +70,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
             return run.cached
         out = run.dir
         with run.timer("marching_cubes"):
-            mesh = extract_mesh(sdf, int(p["resolution"]), lo, hi, largest_component=bool(p["largest_component"]))
+            mesh = extract_mesh(sdf, int(p["resolution"]), lo, hi, largest_component=bool(p["largest_component"]),
+                                smooth=float(p["smooth"]))
         if p["observed_only"]:
             with run.timer("observed_crop"):
                 try:

@@ -30,6 +30,17 @@ class TwoSpheres(SDF):
         return torch.minimum(a, b)
 
 
+class Ripple(SDF):
+    """z - A sin(k x): a plane with a sinusoidal bump of amplitude A (not exactly an SDF; its zero
+    set is z = A sin(k x))."""
+
+    def __init__(self, amplitude: float, wavelength: float) -> None:
+        self.a, self.k = amplitude, 2 * np.pi / wavelength
+
+    def __call__(self, x):
+        return x[:, 2] - self.a * torch.sin(self.k * x[:, 0])
+
+
 LO, HI = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
 
 
@@ -59,6 +70,32 @@ def test_sdf_grid_output_is_a_gridsdf_of_the_same_function():
     x = torch.rand(500, 3, generator=torch.Generator().manual_seed(0)) * 1.6 - 0.8
     assert torch.allclose(g(x), Sphere(0.5, (0.2, 0.0, -0.1))(x), atol=0.01)
     assert np.allclose(grid, GridSDF.from_function(Sphere(0.5, (0.2, 0.0, -0.1)), res=res).values.numpy(), atol=1e-6)
+
+
+def test_smoothed_slabs_equal_filtering_the_whole_grid():
+    from scipy.ndimage import gaussian_filter
+
+    lo, hi, res, sigma = np.array([-1.0, -0.8, -0.5]), np.array([1.0, 0.9, 0.6]), 41, 0.06
+    grid = np.zeros((res, res, res), np.float32)
+    m = extract_mesh(Sphere(0.45, (0.1, 0.0, 0.05)), res, lo, hi, slab=5, grid_out=grid, smooth=sigma)
+    raw = np.zeros_like(grid)
+    extract_mesh(Sphere(0.45, (0.1, 0.0, 0.05)), res, lo, hi, slab=64, grid_out=raw)
+    vox = sigma * (res - 1) / (hi - lo)                                 # per-axis sigma in voxels (x, y, z)
+    whole = gaussian_filter(raw, tuple(vox[::-1]), mode="nearest")     # grid is [z, y, x]
+    assert np.abs(grid - whole).max() < 1e-6
+    assert m.is_watertight and m.volume > 0                            # outward faces, mesh normals
+    assert (m.vertex_normals * (m.vertices - [0.1, 0.0, 0.05])).sum(1).min() > 0
+
+
+def test_smoothing_attenuates_a_ripple_by_the_gaussian_transfer_function():
+    amp, wavelength, sigma = 0.02, 0.25, 0.04                          # 8 voxels per wavelength at 65^3
+    k = 2 * np.pi / wavelength
+    for s, gain in [(0.0, 1.0), (sigma, np.exp(-0.5 * (k * sigma) ** 2))]:   # continuous transfer: 0.60
+        m = extract_mesh(Ripple(amp, wavelength), 65, LO, HI, smooth=s)
+        v = m.vertices[(np.abs(m.vertices[:, :2]) < 0.7).all(1)]        # away from the box faces
+        basis = np.stack([np.sin(k * v[:, 0]), np.cos(k * v[:, 0]), np.ones(len(v))], 1)
+        a, b, _ = np.linalg.lstsq(basis, v[:, 2], rcond=None)[0]
+        assert np.hypot(a, b) == pytest.approx(amp * gain, rel=0.03)
 
 
 def test_largest_component_keeps_the_big_sphere():
