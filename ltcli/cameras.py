@@ -249,6 +249,14 @@ def from_opengl_c2w(c2w_gl: np.ndarray, width: int, height: int, fx: float, fy: 
     return Camera(width, height, fx, fy, cx, cy, c2w, distortion)
 
 
+def cameras_up(cameras: list[Camera]) -> np.ndarray:
+    """(3,) unit vector: the mean of the cameras' up directions (-y of the OpenCV camera frame) in
+    world coordinates, the scene's up as the photographer held the camera; +Z when they cancel."""
+    up = -np.mean([c.c2w[:3, 1] for c in cameras], axis=0) if cameras else np.zeros(3)
+    n = float(np.linalg.norm(up))
+    return up / n if n > 1e-6 else np.array([0.0, 0.0, 1.0])
+
+
 def focal_from_fov(fov: float, size: float) -> float:
     """Focal length in pixels from a full field of view (radians) across ``size`` pixels."""
     if not (0.0 < fov < math.pi):

@@ -246,8 +246,10 @@ def extract_mesh_cmd(
                                  help="Gaussian sigma applied to the SDF samples before marching cubes, in "
                                  "normalized-frame units (the scene fits the unit sphere); 0: off. The default is "
                                  "about half the fast preset's finest SDF voxel (removes its voxel-scale bumps)."),
-    observed_only: bool = typer.Option(False, "--observed-only", help="Keep only the faces some training camera sees "
-                                       "(drops surface no image constrains, e.g. the visual hull behind the object)."),
+    min_views: int = typer.Option(0, "--min-views", min=0,
+                                  help="Keep only the faces at least N training cameras see: 1 drops the surface no "
+                                  "image constrains (e.g. the visual hull behind the object), 2-3 also what only one "
+                                  "or two views constrain (DTU's hull sheets). 0: keep everything."),
     fmt: str = typer.Option("ply", "--format", help="ply, obj or glb."),
     colors: bool = typer.Option(True, "--colors/--no-colors", help="Vertex colors from the radiance field."),
     original_units: bool = typer.Option(False, "--original-units", help="Also write the mesh in the dataset's original frame and units."),
@@ -260,7 +262,7 @@ def extract_mesh_cmd(
     ws = resolve_target(target, workspace)
     art = extract_mesh.run(ws, {"resolution": resolution, "grid_resolution": grid_resolution,
                                 "largest_component": largest_component, "smooth": smooth,
-                                "observed_only": observed_only, "format": fmt, "colors": colors,
+                                "min_views": min_views, "format": fmt, "colors": colors,
                                 "original_units": original_units, "from": from_, "force": force})
     m = art.metrics
     line = f"{art.path}: {m['vertices']} vertices, {m['faces']} faces"

@@ -121,10 +121,12 @@ def vertex_colors(mesh: trimesh.Trimesh, radiance) -> np.ndarray:
     return np.concatenate([np.round(rgb * 255), np.full((len(rgb), 1), 255)], 1).astype(np.uint8)
 
 
-def turntable(mesh: trimesh.Trimesh, n_views: int = 6, size: int = 256, elevation_deg: float = 25.0) -> np.ndarray:
+def turntable(mesh: trimesh.Trimesh, n_views: int = 6, size: int = 256, elevation_deg: float = 25.0,
+              up: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
     """A row of ``n_views`` renders (size, n_views * size, 3) sRGB-encoded floats in [0, 1],
-    cameras orbiting +Z around the mesh's bounding-sphere centre, Lambert shading from a
-    head light (vertex colors when the mesh has them, grey otherwise), white background."""
+    cameras orbiting the axis ``up`` (3,) (mesh frame; +Z by default) around the mesh's
+    bounding-sphere centre, Lambert shading from a head light (vertex colors when the mesh has
+    them, grey otherwise), white background."""
     from trimesh.ray.ray_triangle import RayMeshIntersector as PyIntersector
     try:
         from trimesh.ray.ray_pyembree import RayMeshIntersector
@@ -141,11 +143,15 @@ def turntable(mesh: trimesh.Trimesh, n_views: int = 6, size: int = 256, elevatio
     tan = np.tan(np.radians(20.0))
     out = []
     el = np.radians(elevation_deg)
+    axis = np.asarray(up, np.float64) / np.linalg.norm(up)
+    e1 = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e0 = np.cross(e1, axis)                       # (e0, e1, axis): right-handed; +X, +Y, +Z for up = +Z
     for k in range(n_views):
         az = 2 * np.pi * k / n_views
-        eye = centre + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        eye = centre + dist * (np.cos(el) * (np.cos(az) * e0 + np.sin(az) * e1) + np.sin(el) * axis)
         fwd = (centre - eye) / np.linalg.norm(centre - eye)
-        right = np.cross(fwd, [0.0, 0.0, 1.0])
+        right = np.cross(fwd, axis)
         right /= np.linalg.norm(right)
         up = np.cross(right, fwd)
         d = fwd + tan * (px[..., None] * right + py[..., None] * up)

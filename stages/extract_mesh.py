@@ -6,8 +6,9 @@ Payload: ``mesh.<fmt>`` (normalized frame; vertex normals, optional vertex color
 with ``sdf_grid.json``, ``turntable.png``. Metrics against the dataset's ground-truth mesh
 (``ltcli.metrics.mesh``) when it has one: over the whole meshes and, as ``observed_*``, over
 the surface the training cameras see (``observed_fraction_pred`` / ``_gt``: how much that is).
-With ``observed_only`` the mesh keeps only the faces some training camera sees (an open mesh of
-what the images constrain; the metrics then score that mesh).
+With ``min_views`` N >= 1 the mesh keeps only the faces at least N training cameras see (an open
+mesh of what the images constrain; the metrics then score that mesh). The turntable orbits the
+training cameras' mean up direction (+Z for the built-in scenes, -Y for DTU's frame).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import json
 import numpy as np
 import trimesh
 
+from ltcli.cameras import cameras_up
 from ltcli.dataset import Dataset
 from ltcli.errors import LtraceError
 from ltcli.io.images import write_png
@@ -29,7 +31,7 @@ from ltcli.workspace import Artifact, Workspace
 #: smooth 0.006 (Gaussian sigma before marching cubes) against 0, meshes of the 2000-step geometry bench:
 #: NC 0.889 -> 0.909 (blocks), 0.939 -> 0.952 (thin), 0.871 -> 0.893 (glossy), Chamfer about 2 % higher
 DEFAULTS = {"resolution": 256, "grid_resolution": 128, "largest_component": False, "smooth": 0.006,
-            "observed_only": False,
+            "min_views": 0,
             "format": "ply", "colors": True, "original_units": False}
 GRID_BOUND = 1.0
 
@@ -43,6 +45,8 @@ def _params(params: dict) -> dict:
         raise LtraceError(f"--format must be ply, obj or glb, got '{p['format']}'")
     if not float(p["smooth"]) >= 0:
         raise LtraceError(f"--smooth must be >= 0, got {p['smooth']}")
+    if not (isinstance(p["min_views"], int) and p["min_views"] >= 0):
+        raise LtraceError(f"--min-views must be an integer >= 0, got {p['min_views']!r}")
     if int(p["resolution"]) < 16 or int(p["grid_resolution"]) < 2:
         raise LtraceError("--resolution must be >= 16 and --grid-resolution >= 2")
     return p
@@ -72,13 +76,12 @@ def run(ws: Workspace, params: dict) -> Artifact:
         with run.timer("marching_cubes"):
             mesh = extract_mesh(sdf, int(p["resolution"]), lo, hi, largest_component=bool(p["largest_component"]),
                                 smooth=float(p["smooth"]))
-        if p["observed_only"]:
+        if int(p["min_views"]) > 0:
             with run.timer("observed_crop"):
                 try:
-                    mesh = crop_to_observed(mesh, train_cams)
-                except ValueError:
-                    raise LtraceError("extract-mesh --observed-only: no face of the mesh is seen by a training "
-                                      "camera") from None
+                    mesh = crop_to_observed(mesh, train_cams, min_views=int(p["min_views"]))
+                except ValueError as exc:
+                    raise LtraceError(f"extract-mesh --min-views: {exc}") from None
         if p["colors"]:
             with run.timer("colors"):
                 mesh.visual.vertex_colors = vertex_colors(mesh, sdf.radiance)
@@ -96,7 +99,7 @@ def run(ws: Workspace, params: dict) -> Artifact:
         (out / "sdf_grid.json").write_text(json.dumps({"resolution": r, "bound": GRID_BOUND, "order": "zyx",
                                                        "lipschitz": sdf.lipschitz}))
         with run.timer("turntable"):
-            write_png(out / "turntable.png", turntable(mesh), srgb_encode=False)
+            write_png(out / "turntable.png", turntable(mesh, up=cameras_up(train_cams)), srgb_encode=False)
         run.metrics.update({"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces)),
                             "watertight": bool(mesh.is_watertight),
                             "components": int(len(mesh.split(only_watertight=False))),

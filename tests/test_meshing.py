@@ -7,6 +7,7 @@ import pytest
 import torch
 import trimesh
 
+from ltcli.cameras import Camera
 from ltcli.errors import LtraceError
 from ltcli.meshing import extract_mesh, save_mesh_file, turntable, vertex_colors
 from ltcli.sdf.base import SDF
@@ -125,3 +126,24 @@ def test_vertex_colors_turntable_and_export(tmp_path):
         assert len(back.faces) == len(m.faces)
     with pytest.raises(LtraceError, match="ply, obj or glb"):
         save_mesh_file(tmp_path / "m.stl", m)
+
+
+@pytest.mark.parametrize("up, tall", [((0.0, -1.0, 0.0), True), ((0.0, 0.0, 1.0), False)])
+def test_turntable_orbits_the_given_up_axis(up, tall):
+    post = trimesh.creation.box(extents=(0.2, 1.6, 0.2))                   # a post along the y axis
+    img = turntable(post, n_views=2, size=64, up=up)
+    for view in np.split(img, 2, axis=1):
+        rows, cols = np.nonzero((view < 0.99).any(-1))
+        h, w = rows.max() - rows.min(), cols.max() - cols.min()
+        assert (h > 2 * w) if tall else (w > 2 * h)
+
+
+def test_cameras_up_is_the_mean_image_up():
+    from ltcli.cameras import cameras_up
+    from ltcli.synth.views import train_views
+
+    cams = [Camera.from_dict(v.camera_dict()) for v in train_views(40, 16, seed=0)]   # upper hemisphere, +Z up
+    assert cameras_up(cams) @ np.array([0.0, 0.0, 1.0]) > 0.99                    # random azimuths: not exactly
+    c2w = np.eye(4)                                                        # OpenCV y down = +Y: up is -Y
+    flat = Camera(8, 8, 8.0, 8.0, 4.0, 4.0, c2w, None)
+    assert np.allclose(cameras_up([flat]), [0.0, -1.0, 0.0])

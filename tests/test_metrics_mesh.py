@@ -188,3 +188,19 @@ def test_crop_to_observed_keeps_the_faces_a_camera_sees():
     assert len(top.vertices) == 4                                    # unreferenced corners dropped
     with pytest.raises(ValueError, match="no face"):
         crop_to_observed(slab, [_top_down_camera(-5.0, 0.1)])
+
+
+def test_crop_to_faces_enough_cameras_see():
+    from ltcli.metrics.observed import crop_to_observed, observation_counts
+
+    slab = _slab(0.2).subdivide().subdivide().subdivide().subdivide()       # top: 512 triangles of 1/16^2 x 2
+    wide, narrow = _top_down_camera(5.0, 0.25), _top_down_camera(5.0, 0.1)   # narrow: |x|, |y| < 0.5
+    counts = observation_counts(slab, slab.triangles_center, [wide, narrow])
+    c = slab.triangles_center
+    top = c[:, 2] > -1e-9
+    assert (counts[~top] == 0).all()
+    assert (counts[top] == np.where((np.abs(c[top, :2]) < 0.5).all(1), 2, 1)).all()
+    assert crop_to_observed(slab, [wide, narrow]).area == pytest.approx(4.0)
+    assert crop_to_observed(slab, [wide, narrow], min_views=2).area == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="3 of the cameras"):
+        crop_to_observed(slab, [wide, narrow], min_views=3)
