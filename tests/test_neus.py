@@ -284,6 +284,27 @@ def test_training_draws_only_rays_that_cross_the_grid_box(tmp_path, monkeypatch)
     assert Trainer(cfg, bank, [], scene.WHITE, tmp_path, progress=False).ray_pool is None
 
 
+@pytest.mark.parametrize("loss_on, expected_db", [("mask", 120.0), ("all", 10 * math.log10(2.0))])
+def test_reported_batch_psnr_covers_the_pixels_the_color_loss_covers(tmp_path, monkeypatch, loss_on, expected_db):
+    import ltcli.neus.trainer as trainer_mod
+
+    def white(*args, **kw):                                        # renders white everywhere
+        out = render_rays(*args, **kw)
+        return {**out, "color": out["color"] * 0.0 + 1.0}
+
+    monkeypatch.setattr(trainer_mod, "render_rays", white)
+    bank = RayBank.from_views(scene.views(4, 12))
+    outside = torch.arange(len(bank)) % 2 == 1                     # half the pixels: outside a mask, black
+    bank.alpha[:] = (~outside).float()
+    bank.rgb[:] = (~outside).float()[:, None]
+    tr = Trainer(_tiny_cfg(1, color_loss_on=loss_on), bank, [], scene.WHITE, tmp_path, progress=False)
+    terms = tr.train_step()
+    if loss_on == "all":                                           # mse = share of drawn black pixels, ~1/2
+        assert terms["psnr"] == pytest.approx(expected_db, abs=1.5)
+    else:                                                          # only the white, masked pixels count
+        assert terms["psnr"] == pytest.approx(expected_db)
+
+
 @pytest.mark.parametrize("second_val, levels", [(20.01, 2), (21.0, 3)])
 def test_finer_levels_are_activated_only_while_validation_improves(tmp_path, monkeypatch, second_val, levels):
     vs = scene.views(2, 8)

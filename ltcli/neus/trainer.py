@@ -206,7 +206,8 @@ class Trainer:
         for o in self.optims:
             o.step()
         self.step += 1
-        mse = float((out["color"].detach().clamp(0, 1) - rgb).square().mean())
+        se = (out["color"].detach().clamp(0, 1) - rgb).square().mean(-1)
+        mse = float(se.mean() if cfg.color_loss_on != "mask" else (se * alpha).sum() / alpha.sum().clamp_min(1e-5))
         terms.update(loss=float(loss.detach()), psnr=-10.0 * math.log10(max(mse, 1e-12)), s=float(self.model.inv_s().detach()))
         return terms
 
