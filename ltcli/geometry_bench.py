@@ -9,7 +9,8 @@ observe (``observed_*``; the share of the GT surface that is). The stage functio
 
 Scenes: the built-in ``blocks``, ``thin``, ``glossy`` (100 train views at 128 x 128, the
 issue's setting) and ``dtu`` (``<data>/multiview/dtu_scan24*``, 13 images with masks, no
-ground-truth mesh: time and turntable only).
+ground-truth mesh: time and turntable only; its mesh keeps the faces at least ``dtu_min_views``
+training cameras see, unless ``--set extract-mesh.min_views=N`` says otherwise).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ class GeometryBenchConfig:
     resolution: int = 256
     largest_component: bool = False
     dtu_downscale: int = 8
+    dtu_min_views: int = 3                 # DTU's clean mesh: drop what fewer views constrain
     budget_s: float = 600.0
     fit_params: dict[str, Any] = field(default_factory=dict)
     mesh_params: dict[str, Any] = field(default_factory=dict)
@@ -72,22 +74,24 @@ def bench_scene(name: str, ws: Workspace, data: Path, cfg: GeometryBenchConfig, 
                 fit: StageRun, extract: StageRun) -> dict[str, Any]:
     """Run one scene in ``ws`` (fresh fit and mesh) and return its record (see module docstring)."""
     source, extra = scene_source(name, data)
+    mesh_extra: dict[str, Any] = {}
     if name == "dtu":
-        extra = {"downscale": cfg.dtu_downscale}
+        extra, mesh_extra = {"downscale": cfg.dtu_downscale}, {"min_views": cfg.dtu_min_views}
     ds = ingest(ws, {"path": source, **extra})
     load = os.getloadavg()[0]
     surf, fit_wall, fit_cpu = _timed(lambda: fit(ws, {"preset": cfg.preset, "iters": cfg.iters,
                                                       **cfg.fit_params, "force": True}))
     mesh, mesh_wall, mesh_cpu = _timed(lambda: extract(ws, {"resolution": cfg.resolution,
                                                             "largest_component": cfg.largest_component,
-                                                            **cfg.mesh_params, "force": True}))
+                                                            **mesh_extra, **cfg.mesh_params, "force": True}))
     s, m = surf.metrics, mesh.metrics
     cd, se = m.get("chamfer_l1_pct"), m.get("chamfer_l1_se")
     rec: dict[str, Any] = {
         "scene": name, "source": source, "views_train": ds.metrics["views_train"],
         "size": f"{ds.metrics['width']}x{ds.metrics['height']}", "preset": cfg.preset, "iters": s["iters"],
         "fit_params": cfg.fit_params, "mesh_params": cfg.mesh_params, "resolution": mesh.params["resolution"],
-        "largest_component": mesh.params["largest_component"], "fit_wall_s": fit_wall, "fit_cpu_s": fit_cpu,
+        "largest_component": mesh.params["largest_component"], "min_views": mesh.params.get("min_views", 0),
+        "fit_wall_s": fit_wall, "fit_cpu_s": fit_cpu,
         "mesh_wall_s": mesh_wall, "mesh_cpu_s": mesh_cpu, "mesh_timings": mesh.manifest["timings"],
         "total_wall_s": fit_wall + mesh_wall, "test_psnr": s["test_psnr"], "test_ssim": s["test_ssim"],
         "chamfer_l1_pct": cd,
