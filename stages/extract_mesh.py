@@ -43,9 +43,9 @@ def _params(params: dict) -> dict:
     p = {**DEFAULTS, **params}
     if p["format"] not in ("ply", "obj", "glb"):
         raise LtraceError(f"--format must be ply, obj or glb, got '{p['format']}'")
-    if not float(p["smooth"]) >= 0:
+    if isinstance(p["smooth"], bool) or not isinstance(p["smooth"], (int, float)) or not p["smooth"] >= 0:
         raise LtraceError(f"--smooth must be >= 0, got {p['smooth']}")
-    if not (isinstance(p["min_views"], int) and p["min_views"] >= 0):
+    if isinstance(p["min_views"], bool) or not (isinstance(p["min_views"], int) and p["min_views"] >= 0):
         raise LtraceError(f"--min-views must be an integer >= 0, got {p['min_views']!r}")
     if int(p["resolution"]) < 16 or int(p["grid_resolution"]) < 2:
         raise LtraceError("--resolution must be >= 16 and --grid-resolution >= 2")

@@ -110,6 +110,10 @@ def test_bad_parameters_are_one_line_errors(sphere_ws):
         fit_surface.run(sphere_ws, {"overrides": {"field.nope": 1}, "iters": 1})
     with pytest.raises(LtraceError, match="ply, obj or glb"):
         extract_mesh.run(sphere_ws, {"format": "stl"})
+    with pytest.raises(LtraceError, match="--smooth must be >= 0"):
+        extract_mesh.run(sphere_ws, {"smooth": "wide"})
+    with pytest.raises(LtraceError, match="--min-views must be an integer"):
+        extract_mesh.run(sphere_ws, {"min_views": 1.5})
 
 
 def test_cli_bad_options_exit_2_with_one_line(sphere_ws):
