@@ -305,19 +305,25 @@ def test_reported_batch_psnr_covers_the_pixels_the_color_loss_covers(tmp_path, m
         assert terms["psnr"] == pytest.approx(expected_db)
 
 
-@pytest.mark.parametrize("second_val, levels", [(20.01, 2), (21.0, 3)])
-def test_finer_levels_are_activated_only_while_validation_improves(tmp_path, monkeypatch, second_val, levels):
+@pytest.mark.parametrize("val_every, vals, levels", [
+    (0, [20.0, 19.99], 2),                 # worse at the second check: the 24^3 level stays off
+    (0, [20.0, 20.01], 3),                 # any gain over min_delta_db (0) lets it in
+    (3, [20.0, 19.9, 19.95, 25.0, 25.0], 2),   # the periodic validation at step 3 is no better either
+    (3, [20.0, 20.5, 19.8, 25.0, 25.0], 3),    # a dip at the check, but step 3 beat the activation
+])
+def test_finer_levels_are_activated_only_while_validation_improves(tmp_path, monkeypatch, val_every, vals, levels):
     vs = scene.views(2, 8)
-    cfg = _tiny_cfg(8)
+    cfg = _tiny_cfg(8, val_every=val_every)
     cfg.field.sdf_resolutions, cfg.field.coarse_to_fine = (6, 12, 24), 0.5     # levels due at steps 2 and 4
     tr = Trainer(cfg, RayBank.from_views(vs), vs[:1], scene.WHITE, tmp_path, progress=False)
-    vals = iter([20.0, second_val])
+    it = iter(vals)
     seen = []
-    monkeypatch.setattr(tr, "validate", lambda: seen.append(tr.step) or next(vals))
+    monkeypatch.setattr(tr, "validate", lambda: seen.append(tr.step) or next(it))
     tr.train()
-    assert seen == [2, 4]                          # validated before each activation only (val_every 0)
-    assert int(tr.model.field.n_active) == levels  # +0.01 dB < min_delta_db 0.05: the 24^3 level stays off
-    assert [h["step"] for h in tr.history if "val_psnr" in h] == [2, 4]
+    steps = [2, 4] if val_every == 0 else [2, 3, 4, 6, 8]   # before each activation, plus the periodic ones
+    assert seen == steps
+    assert int(tr.model.field.n_active) == levels
+    assert [h["step"] for h in tr.history if "val_psnr" in h] == steps
 
 
 def test_resume_refuses_a_checkpoint_of_another_configuration(tmp_path):

@@ -89,6 +89,7 @@ class Trainer:
         self.stale = 0
         self.early_stopped = False
         self.growth_val: float | None = None      # validation PSNR when the last finer level was activated
+        self.growth_step = 0                      # ... and the step it was activated at
         self.wall_s = 0.0
         self.cpu_s = 0.0
 
@@ -128,6 +129,7 @@ class Trainer:
         return {"step": self.step, "model": self.model.state_dict(), "optim": [o.state_dict() for o in self.optims],
                 "generator": self.gen.get_state(), "history": self.history, "best_val": self.best_val,
                 "stale": self.stale, "early_stopped": self.early_stopped, "growth_val": self.growth_val,
+                "growth_step": self.growth_step,
                 "wall_s": self.wall_s, "cpu_s": self.cpu_s, "config": self.cfg.to_dict()}
 
     def save_checkpoint(self) -> Path:
@@ -152,7 +154,7 @@ class Trainer:
         self.step, self.history = int(ck["step"]), list(ck["history"])
         self.best_val, self.stale = float(ck["best_val"]), int(ck["stale"])
         self.early_stopped, self.wall_s = bool(ck["early_stopped"]), float(ck["wall_s"])
-        self.growth_val = ck["growth_val"]
+        self.growth_val, self.growth_step = ck["growth_val"], ck.get("growth_step", self.step)
         self.cpu_s = float(ck["cpu_s"])
 
     # ------------------------------------------------------------------ one step
@@ -235,7 +237,9 @@ class Trainer:
 
     def _gate_growth(self) -> None:
         """Before a step that activates a finer level: validate, and stop the growth for good when
-        the validation PSNR has not gained ``min_delta_db`` since the previous activation."""
+        no validation since the previous activation (this one included) beat the one at that
+        activation by more than ``min_delta_db``. The best of them, not the last, is compared: a
+        new level first costs a few tenths of a dB while its noise settles."""
         field, cfg = self.model.field, self.cfg
         if (not cfg.grow_while_val_improves or not self.val_views or self.step == 0
                 or field.scheduled_levels(self.step, cfg.iters) <= field.scheduled_levels(self.step - 1, cfg.iters)):
@@ -243,10 +247,11 @@ class Trainer:
         last = next((h for h in reversed(self.history) if "val_psnr" in h), None)
         # a periodic validation of this very state (the step before) is reused, not rendered again
         v = last["val_psnr"] if last is not None and last["step"] == self.step else self._validate_and_record()
-        if self.growth_val is not None and not v >= self.growth_val + cfg.min_delta_db:
+        since = [h["val_psnr"] for h in self.history if "val_psnr" in h and h["step"] > self.growth_step]
+        if self.growth_val is not None and not max(since, default=v) > self.growth_val + cfg.min_delta_db:
             field.stop_growth()
         else:
-            self.growth_val = v
+            self.growth_val, self.growth_step = v, self.step
 
     def _after_validation(self, value: float) -> None:
         if value > self.best_val + self.cfg.min_delta_db:
