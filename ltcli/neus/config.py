@@ -44,8 +44,8 @@ class TrainConfig:
     val_max_side: int = 100                   # validation renders are downscaled to this side
     ckpt_every: int = 500
     patience: int = 0                         # early stop after this many validations without gain (0: off)
-    grow_while_val_improves: bool = True      # a scheduled finer level is activated only if validation PSNR
-                                              # gained over min_delta_db since the previous one (needs val views)
+    grow_while_val_improves: bool = True      # a scheduled finer level is activated only if a validation since
+                                              # the previous one beat it by over min_delta_db (needs val views)
     min_delta_db: float = 0.0                 # a gain of more than this counts (growth gate, early stop)
     field: FieldConfig = dataclasses.field(default_factory=FieldConfig)
     render: RenderConfig = dataclasses.field(default_factory=RenderConfig)

@@ -247,8 +247,8 @@ class Trainer:
         last = next((h for h in reversed(self.history) if "val_psnr" in h), None)
         # a periodic validation of this very state (the step before) is reused, not rendered again
         v = last["val_psnr"] if last is not None and last["step"] == self.step else self._validate_and_record()
-        since = [h["val_psnr"] for h in self.history if "val_psnr" in h and h["step"] > self.growth_step]
-        if self.growth_val is not None and not max(since, default=v) > self.growth_val + cfg.min_delta_db:
+        since = [h["val_psnr"] for h in self.history if "val_psnr" in h and h["step"] > self.growth_step]  # has v
+        if self.growth_val is not None and not max(since) > self.growth_val + cfg.min_delta_db:
             field.stop_growth()
         else:
             self.growth_val, self.growth_step = v, self.step
