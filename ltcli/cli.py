@@ -241,7 +241,7 @@ def extract_mesh_cmd(
     workspace: Optional[Path] = WorkspaceOpt,
     resolution: int = typer.Option(256, "--resolution", min=16, help="Marching-cubes samples per axis."),
     grid_resolution: int = typer.Option(128, "--grid-resolution", min=2, help="Samples per axis of the saved SDF grid."),
-    largest_component: bool = typer.Option(False, "--largest-component", help="Keep only the largest connected piece."),
+    largest_component: bool = typer.Option(False, "--largest-component", help="Keep only the largest connected piece (of what --min-views keeps)."),
     smooth: float = typer.Option(0.006, "--smooth", min=0.0,
                                  help="Gaussian sigma applied to the SDF samples before marching cubes, in "
                                  "normalized-frame units (the scene fits the unit sphere); 0: off. The default is "

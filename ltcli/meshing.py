@@ -70,8 +70,7 @@ def sample_grid(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, out: np.ndar
 
 
 def extract_mesh(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, *, level: float = 0.0, slab: int = 32,
-                 largest_component: bool = False, grid_out: np.ndarray | None = None,
-                 smooth: float = 0.0) -> trimesh.Trimesh:
+                 grid_out: np.ndarray | None = None, smooth: float = 0.0) -> trimesh.Trimesh:
     """Marching cubes of ``sdf`` = ``level`` over the box [lo, hi] at res^3 samples, optionally
     Gaussian-smoothed with sigma ``smooth`` (SDF-frame units).
 
@@ -99,15 +98,20 @@ def extract_mesh(sdf: SDF, res: int, lo: np.ndarray, hi: np.ndarray, *, level: f
     mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
     mesh.merge_vertices(digits_vertex=9)
     mesh.remove_unreferenced_vertices()
-    if largest_component:
-        parts = mesh.split(only_watertight=False)
-        mesh = max(parts, key=lambda m: len(m.faces))
     if smooth > 0:
         mesh.vertex_normals = np.array(mesh.vertex_normals)     # computed from the (outward) faces
         return mesh
     g = sdf.gradient(torch.from_numpy(np.asarray(mesh.vertices, np.float32))).numpy().astype(np.float64)
     mesh.vertex_normals = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
     return mesh
+
+
+def largest_component(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The connected piece of ``mesh`` (faces sharing an edge) with the most faces, as a new mesh
+    (unreferenced vertices dropped, vertex normals and colors kept)."""
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    biggest = np.bincount(labels).argmax()
+    return mesh.submesh([np.flatnonzero(labels == biggest)], append=True)
 
 
 def vertex_colors(mesh: trimesh.Trimesh, radiance) -> np.ndarray:

@@ -7,7 +7,8 @@ with ``sdf_grid.json``, ``turntable.png``. Metrics against the dataset's ground-
 (``ltcli.metrics.mesh``) when it has one: over the whole meshes and, as ``observed_*``, over
 the surface the training cameras see (``observed_fraction_pred`` / ``_gt``: how much that is).
 With ``min_views`` N >= 1 the mesh keeps only the faces at least N training cameras see (an open
-mesh of what the images constrain; the metrics then score that mesh). The turntable orbits the
+mesh of what the images constrain; the metrics then score that mesh); ``largest_component``
+then keeps the biggest connected piece of that (the crop leaves flecks). The turntable orbits the
 training cameras' mean up direction (+Z for the built-in scenes, -Y for DTU's frame).
 """
 
@@ -22,7 +23,7 @@ from ltcli.cameras import cameras_up
 from ltcli.dataset import Dataset
 from ltcli.errors import LtraceError
 from ltcli.io.images import write_png
-from ltcli.meshing import extract_mesh, sample_grid, save_mesh_file, turntable, vertex_colors
+from ltcli.meshing import extract_mesh, largest_component, sample_grid, save_mesh_file, turntable, vertex_colors
 from ltcli.metrics.mesh import mesh_metrics
 from ltcli.metrics.observed import crop_to_observed
 from ltcli.sdf.neural import load_surface_sdf
@@ -74,14 +75,15 @@ def run(ws: Workspace, params: dict) -> Artifact:
             return run.cached
         out = run.dir
         with run.timer("marching_cubes"):
-            mesh = extract_mesh(sdf, int(p["resolution"]), lo, hi, largest_component=bool(p["largest_component"]),
-                                smooth=float(p["smooth"]))
+            mesh = extract_mesh(sdf, int(p["resolution"]), lo, hi, smooth=float(p["smooth"]))
         if int(p["min_views"]) > 0:
             with run.timer("observed_crop"):
                 try:
                     mesh = crop_to_observed(mesh, train_cams, min_views=int(p["min_views"]))
                 except ValueError as exc:
                     raise LtraceError(f"extract-mesh --min-views: {exc}") from None
+        if p["largest_component"]:                  # after the crop, which leaves flecks
+            mesh = largest_component(mesh)
         if p["colors"]:
             with run.timer("colors"):
                 mesh.visual.vertex_colors = vertex_colors(mesh, sdf.radiance)

@@ -72,6 +72,10 @@ def test_fit_surface_and_extract_mesh_recover_the_sphere(sphere_ws):
     seen_art = extract_mesh.run(sphere_ws, {"resolution": 48, "grid_resolution": 24, "min_views": 1})
     # 12 cameras from z = +0.9 to -0.7 of the view sphere: most of the surface is seen, not all
     assert 0.5 * mm["faces"] < seen_art.metrics["faces"] <= mm["faces"]
+    one_art = extract_mesh.run(sphere_ws, {"resolution": 48, "grid_resolution": 24, "min_views": 1,
+                                           "largest_component": True})
+    one = trimesh.load(one_art.path / "mesh.ply", force="mesh")
+    assert len(one.split(only_watertight=False)) == 1 and 0.5 * mm["faces"] < len(one.faces) <= seen_art.metrics["faces"]
 
 
 def test_stage_resume_after_a_pause_matches_an_uninterrupted_run(sphere_ws, tmp_path):

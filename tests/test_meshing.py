@@ -9,7 +9,7 @@ import trimesh
 
 from ltcli.cameras import Camera
 from ltcli.errors import LtraceError
-from ltcli.meshing import extract_mesh, save_mesh_file, turntable, vertex_colors
+from ltcli.meshing import extract_mesh, largest_component, save_mesh_file, turntable, vertex_colors
 from ltcli.sdf.base import SDF
 from ltcli.sdf.grid import GridSDF
 
@@ -99,11 +99,14 @@ def test_smoothing_attenuates_a_ripple_by_the_gaussian_transfer_function():
         assert np.hypot(a, b) == pytest.approx(amp * gain, rel=0.03)
 
 
-def test_largest_component_keeps_the_big_sphere():
+def test_largest_component_keeps_the_big_sphere_with_its_normals():
     m_all = extract_mesh(TwoSpheres(), 64, LO, HI)
-    m = extract_mesh(TwoSpheres(), 64, LO, HI, largest_component=True)
+    m = largest_component(m_all)
     assert len(m_all.split(only_watertight=False)) == 2
     assert np.linalg.norm(m.vertices - [-0.3, 0, 0], axis=1).max() < 0.41
+    assert len(m.faces) > len(m_all.faces) / 2
+    outward = (m.vertices - [-0.3, 0, 0]) / np.linalg.norm(m.vertices - [-0.3, 0, 0], axis=1, keepdims=True)
+    assert (m.vertex_normals * outward).sum(1).min() > 0.95
 
 
 def test_empty_level_set_is_a_one_line_error():
