@@ -10,10 +10,11 @@ import torch
 
 import neus_sphere_scene as scene
 from ltcli.errors import LtraceError
-from ltcli.fields import FieldConfig, SurfaceField
+from ltcli.fields import FieldConfig, SurfaceField, build_field
 from ltcli.neus.config import TrainConfig, preset
 from ltcli.neus.hitpoints import render_hits
 from ltcli.neus.occupancy import OccupancyGrid
+from ltcli.neus.regularizers import normal_smoothness, surface_points
 from ltcli.neus.renderer import RenderConfig, render_rays
 from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
 from ltcli.neus.schedule import cos_anneal_ratio, lr_factor
@@ -161,6 +162,48 @@ def test_shading_only_weighted_samples_changes_colors_by_less_than_the_skipped_w
     # every skipped sample shows the background: at most its weight times |color - background| <= 0.9
     assert float((skip["color"] - full["color"]).abs().max()) <= 0.9 * 128 * min_weight
     assert torch.equal(skip["weight_sum"], full["weight_sum"]) and torch.equal(skip["depth"], full["depth"])
+
+
+def test_surface_points_are_the_analytic_intersections_of_the_opaque_rays():
+    o, d = _rays()
+    out = render_rays(ExactSphere(), torch.tensor(1000.0), o, d, torch.ones(3), RenderConfig(64, 64, 4, bound_radius=1.0))
+    pts = surface_points(o, d, out["depth"], out["weight_sum"])
+    t = _analytic_depth(o, d)
+    hit = torch.isfinite(t)
+    assert torch.allclose(pts, o[hit] + t[hit, None] * d[hit], atol=5e-3)
+
+
+def test_normal_smoothness_is_the_curvature_of_the_sphere_and_zero_on_a_plane():
+    gen = torch.Generator().manual_seed(0)
+    r, sigma = 0.5, 0.01
+    pts = torch.nn.functional.normalize(torch.randn(40000, 3, generator=gen), dim=-1) * r
+    value = float(normal_smoothness(ExactSphere(r), pts, sigma, gen))
+    assert value == pytest.approx(2 * sigma ** 2 / r ** 2, rel=0.03)
+
+    class Plane(ExactSphere):
+        def sdf_gradient(self, x, *, create_graph):
+            return x[:, 2], torch.tensor([0.0, 0.0, 2.0]).expand(len(x), 3), x.new_zeros(len(x), 0)
+
+    assert float(normal_smoothness(Plane(), pts, sigma, gen)) == pytest.approx(0.0, abs=1e-12)
+    assert float(normal_smoothness(Plane(), pts[:0], sigma, gen)) == 0.0
+
+
+def test_normal_smoothness_descent_smooths_a_noisy_grid_field():
+    """A grid field holding voxel noise over the cone |x|: gradient steps on the term remove
+    most of it (the term reaches the grid's tables through their analytic gradients)."""
+    field = build_field(FieldConfig(kind="grid", sdf_resolutions=(16,), color_resolutions=(4,), init_radius=0.0))
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        field.sdf_levels[0].copy_(0.02 * torch.randn(field.sdf_levels[0].shape, generator=gen))
+    pts = torch.rand(4000, 3, generator=gen) * 1.2 - 0.6
+    before = float(normal_smoothness(field, pts, 0.05, torch.Generator().manual_seed(2)).detach())
+    opt = torch.optim.Adam([field.sdf_levels[0]], lr=2e-3)
+    for _ in range(50):
+        opt.zero_grad()
+        normal_smoothness(field, pts, 0.05, gen).backward()
+        opt.step()
+    after = float(normal_smoothness(field, pts, 0.05, torch.Generator().manual_seed(2)).detach())
+    assert after < 0.5 * before
 
 
 def test_near_far_box_is_the_slab_intersection():

@@ -35,6 +35,8 @@ class TrainConfig:
     eikonal_random_points: int = 0            # extra uniform points in the box for the eikonal term
     mask_weight: float = 0.1
     smooth_weight: float = 0.0                # grid smoothness prior (grid fields only)
+    normal_smooth_weight: float = 0.0         # surface normal smoothness at the rendered surface points
+    normal_smooth_radius: float = 0.01        # ... offset std of its point pairs (world units)
     color_loss_on: str = "all"                # "all" pixels (composited on the background) | "mask"
     loss_space: str = "linear"                # color loss on "linear" radiance or "srgb"-encoded (as scored)
     occ_every: int = 16                       # occupancy grid (render.occupancy_res > 0): refresh period

@@ -25,6 +25,7 @@ from ltcli.neus.config import TrainConfig
 from ltcli.neus.model import NeuSModel
 from ltcli.neus.occupancy import OccupancyGrid
 from ltcli.neus.optim import RowAdam
+from ltcli.neus.regularizers import normal_smoothness, surface_points
 from ltcli.neus.renderer import render_rays
 from ltcli.neus.sampling import near_far_box
 from ltcli.metrics.image import psnr
@@ -202,6 +203,11 @@ class Trainer:
             sm = self.model.field.smoothness(self.gen)
             loss = loss + cfg.smooth_weight * sm
             terms["smooth"] = float(sm.detach())
+        if cfg.normal_smooth_weight > 0:
+            pts = surface_points(rays.origins[idx], rays.dirs[idx], out["depth"], out["weight_sum"])
+            ns = normal_smoothness(self.model.field, pts, cfg.normal_smooth_radius, self.gen)
+            loss = loss + cfg.normal_smooth_weight * ns
+            terms["normal_smooth"] = float(ns.detach())
         for o in self.optims:
             o.zero_grad(set_to_none=True)
         loss.backward()
