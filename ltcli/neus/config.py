@@ -90,9 +90,12 @@ def preset(name: str) -> TrainConfig:
         # smooth_weight 0.015 (was 0.05; the term pulls weakly textured surfaces toward the visual hull):
         # geometry bench, 2000 steps: Chamfer 0.935 / 1.075 / 1.270 -> 0.818 / 1.007 / 1.147 % (blocks /
         # thin / glossy), observed 0.608 / 0.492 / 0.829 -> 0.524 / 0.419 / 0.639 %, NC -0.004 to -0.010
+        # normal smoothness 0.01 at radius 0.02 (was off): 600 steps, NC 0.875 / 0.934 / 0.870 -> 0.888 /
+        # 0.941 / 0.888, Chamfer 0.0137 / 0.0198 / 0.0213 -> 0.0137 / 0.0200 / 0.0223 (README "Geometry")
         return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048,
-                           smooth_weight=0.015, mask_weight=1.0, ckpt_every=100,
+                           smooth_weight=0.015, normal_smooth_weight=0.01, normal_smooth_radius=0.02,
+                           mask_weight=1.0, ckpt_every=100,
                            field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96)),
                            render=RenderConfig(n_samples=32, n_importance=32, up_sample_steps=2, sample_in_box=True,
                                                min_shade_weight=1e-4))
