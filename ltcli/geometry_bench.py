@@ -9,8 +9,9 @@ observe (``observed_*``; the share of the GT surface that is). The stage functio
 
 Scenes: the built-in ``blocks``, ``thin``, ``glossy`` (100 train views at 128 x 128, the
 issue's setting) and ``dtu`` (``<data>/multiview/dtu_scan24*``, 13 images with masks, no
-ground-truth mesh: time and turntable only; its mesh keeps the faces at least ``dtu_min_views``
-training cameras see, unless ``--set extract-mesh.min_views=N`` says otherwise).
+ground-truth mesh: time and turntable only; its mesh keeps the largest connected piece of the
+faces at least ``dtu_min_views`` training cameras see, unless ``--set extract-mesh.min_views=N``
+/ ``extract-mesh.largest_component=false`` say otherwise).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ class GeometryBenchConfig:
     resolution: int = 256
     largest_component: bool = False
     dtu_downscale: int = 8
-    dtu_min_views: int = 3                 # DTU's clean mesh: drop what fewer views constrain
+    dtu_min_views: int = 2                 # DTU's clean mesh: drop what fewer views constrain (then flecks)
     budget_s: float = 600.0
     fit_params: dict[str, Any] = field(default_factory=dict)
     mesh_params: dict[str, Any] = field(default_factory=dict)
@@ -76,7 +77,8 @@ def bench_scene(name: str, ws: Workspace, data: Path, cfg: GeometryBenchConfig, 
     source, extra = scene_source(name, data)
     mesh_extra: dict[str, Any] = {}
     if name == "dtu":
-        extra, mesh_extra = {"downscale": cfg.dtu_downscale}, {"min_views": cfg.dtu_min_views}
+        extra = {"downscale": cfg.dtu_downscale}
+        mesh_extra = {"min_views": cfg.dtu_min_views, "largest_component": True}
     ds = ingest(ws, {"path": source, **extra})
     load = os.getloadavg()[0]
     surf, fit_wall, fit_cpu = _timed(lambda: fit(ws, {"preset": cfg.preset, "iters": cfg.iters,
