@@ -30,3 +30,30 @@ def test_table_rows_with_and_without_ground_truth():
     text = console.export_text()
     assert "0.812±0.004" in text and "0.9312" in text and "0.377" in text and "0.9123" in text and "0.68" in text
     assert [line for line in text.splitlines() if "dtu" in line][0].count("n/a") == 7
+
+
+def test_dtu_mesh_is_the_largest_piece_of_what_two_views_see_and_sets_win(tmp_path):
+    """The stage params bench_scene passes (fake stages record them): DTU gets min_views 2 and
+    the largest component, the built-ins neither, and ``--set extract-mesh.KEY`` overrides both."""
+    from types import SimpleNamespace
+    from ltcli.geometry_bench import bench_scene
+    (tmp_path / "multiview" / "dtu_scan24_neus").mkdir(parents=True)
+    calls = []
+
+    def stage(metrics):
+        def run(ws, params):
+            calls.append(params)
+            return SimpleNamespace(metrics=metrics, params={"resolution": 256, **params}, manifest={"timings": {}},
+                                   path=tmp_path, ref="x/v001")
+        return run
+
+    ingest = stage({"views_train": 9, "width": 200, "height": 150})
+    fit = stage({"iters": 10, "test_psnr": 20.0, "test_ssim": 0.5})
+    extract = stage({"faces": 100})
+    for scene, mesh_params, expected in [("dtu", {}, (2, True)), ("thin", {}, (None, False)),
+                                         ("dtu", {"min_views": 3, "largest_component": False}, (3, False))]:
+        calls.clear()
+        cfg = GeometryBenchConfig(mesh_params=mesh_params)
+        rec = bench_scene(scene, None, tmp_path, cfg, ingest, fit, extract)
+        assert (calls[-1].get("min_views"), calls[-1]["largest_component"]) == expected
+        assert rec["largest_component"] == expected[1]
