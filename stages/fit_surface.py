@@ -119,9 +119,18 @@ def _set_hull_prior(trainer: Trainer, cams, train: list[ViewRays]) -> bool:
     return True
 
 
+def _digest(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _sources(p: dict) -> dict:
+    """What the run depends on outside the workspace: the preset's definition (code), so a fit
+    made before a preset changed is not a cache hit for the changed one."""
+    return {"preset": _digest(preset(p["preset"]).to_dict())}
+
+
 def _resume_dir(ws: Workspace, p: dict, dataset: Artifact) -> Path:
-    key = hashlib.sha256(json.dumps([p, dataset.digest], sort_keys=True, default=str).encode()).hexdigest()[:16]
-    return ws.root / "surface" / ".resume" / key
+    return ws.root / "surface" / ".resume" / _digest([p, dataset.digest, _sources(p)])
 
 
 def _evaluate(trainer: Trainer, views: list[ViewRays], out: Path, masked: bool) -> dict:
@@ -159,7 +168,7 @@ def run(ws: Workspace, params: dict) -> Artifact:
     test_v = ds.split("test")[: int(p["test_views"])]
     device = _device(p["device"])
     bg = ds.background
-    with ws.open_run("surface", p, inputs={"dataset": dataset}, force=force) as run:
+    with ws.open_run("surface", p, inputs={"dataset": dataset}, sources=_sources(p), force=force) as run:
         if run.cached is not None:
             return run.cached
         with run.timer("load"):

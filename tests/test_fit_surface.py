@@ -131,3 +131,25 @@ def test_cli_bad_options_exit_2_with_one_line(sphere_ws):
         r = subprocess.run(exe + args, capture_output=True, text=True, timeout=120)
         assert r.returncode == 2, r.stderr
         assert r.stderr.strip().count("\n") == 0 and msg in r.stderr and r.stderr.startswith("error: ")
+
+
+def test_a_changed_preset_definition_is_not_a_cache_hit(sphere_ws, monkeypatch):
+    """The cache key holds the preset's contents, not only its name: a fit made before the
+    preset changed is not returned for the changed one (nor resumed into it)."""
+    torch.set_num_threads(1)
+    p = {"iters": 4, "batch_rays": 64, "val_every": 0, "test_views": 1, "seed": 5, "overrides": TINY,
+         "progress": False}
+    first = fit_surface.run(sphere_ws, p)
+    assert fit_surface.run(sphere_ws, p).path == first.path
+    original = fit_surface.preset
+
+    def changed(name):
+        cfg = original(name)
+        cfg.eikonal_weight *= 2.0
+        return cfg
+
+    monkeypatch.setattr(fit_surface, "preset", changed)
+    second = fit_surface.run(sphere_ws, p)
+    assert second.path != first.path and second.params == first.params
+    assert json.loads((second.path / "config.json").read_text())["eikonal_weight"] == 2.0 * json.loads(
+        (first.path / "config.json").read_text())["eikonal_weight"]
