@@ -102,6 +102,11 @@ def canonical(obj: Any) -> Any:
     return json.loads(json.dumps(obj, sort_keys=True, default=str))
 
 
+def digest(obj: Any) -> str:
+    """16 hex digits of the sha256 of ``obj``'s :func:`canonical` JSON (configs as cache sources)."""
+    return hashlib.sha256(json.dumps(canonical(obj), sort_keys=True).encode()).hexdigest()[:16]
+
+
 def library_versions() -> dict[str, str]:
     """Versions of the libraries that shape results, for the manifest."""
     from ltcli import __version__

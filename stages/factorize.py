@@ -56,7 +56,7 @@ from ltcli.sdf.grid import GridSDF
 from ltcli.sdf.mesh_sdf import GT_GRID_BOUND, mesh_to_grid
 from ltcli.tracing.ltrace import BACKENDS
 from ltcli.tracing.params import LTraceParams
-from ltcli.workspace import Artifact, Workspace
+from ltcli.workspace import Artifact, Workspace, digest
 
 DEFAULTS: dict[str, Any] = {"brdf": "ggx", "preset": "fast", "iters": None, "rays": None, "weights": "paper",
                             "albedo_smooth": None, "brdf_smooth": None, "jitter": None, "prior": None,
@@ -224,7 +224,10 @@ def run(ws: Workspace, params: dict) -> Artifact:
         grid0 = light_grid_of(vis_art.path, visibility_views(vis_art.path)[0])
         online = online_visibility(ws, ds, vis_art, p["visibility_online"], grid0, inputs, p["device"],
                                    p["online_backend"])
-    with ws.open_run("factors", stored, inputs=inputs, force=force) as run:
+    # the resolved config (preset + defaults + params) is a source: factors made before a preset
+    # or a default changed are not reused for it
+    sources = {"config": digest(_config(p).to_dict())}
+    with ws.open_run("factors", stored, inputs=inputs, sources=sources, force=force) as run:
         if run.cached is not None:
             return run.cached
         t0 = time.perf_counter()

@@ -11,7 +11,6 @@ temp folder, which a killed run loses) and is checkpointed every ``ckpt_every`` 
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -30,7 +29,7 @@ from ltcli.neus.config import PRESETS, TrainConfig, preset
 from ltcli.neus.trainer import CHECKPOINT, Trainer
 from ltcli.neus.views import RayBank, ViewRays, render_view
 from ltcli.sdf.neural import MODEL_FILE, measure_lipschitz, save_surface_model
-from ltcli.workspace import Artifact, Workspace
+from ltcli.workspace import Artifact, Workspace, digest
 
 DEFAULTS = {"preset": "fast", "iters": None, "batch_rays": None, "seed": 0, "val_every": None,
             "test_views": 8, "device": "auto", "overrides": {}}
@@ -119,18 +118,14 @@ def _set_hull_prior(trainer: Trainer, cams, train: list[ViewRays]) -> bool:
     return True
 
 
-def _digest(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
 def _sources(p: dict) -> dict:
     """What the run depends on outside the workspace: the preset's definition (code), so a fit
     made before a preset changed is not a cache hit for the changed one."""
-    return {"preset": _digest(preset(p["preset"]).to_dict())}
+    return {"preset": digest(preset(p["preset"]).to_dict())}
 
 
 def _resume_dir(ws: Workspace, p: dict, dataset: Artifact) -> Path:
-    return ws.root / "surface" / ".resume" / _digest([p, dataset.digest, _sources(p)])
+    return ws.root / "surface" / ".resume" / digest([p, dataset.digest, _sources(p)])
 
 
 def _evaluate(trainer: Trainer, views: list[ViewRays], out: Path, masked: bool) -> dict:

@@ -11,6 +11,7 @@ import torch
 
 from ltcli.errors import LtraceError
 from ltcli.factorize.checkpoint import load_factors
+from ltcli.factorize.train import PRESETS
 from ltcli.io import exr
 from ltcli.lights import LightGrid
 from ltcli.reflectance.shading import contributing_pairs, grid_tensors, shade
@@ -157,3 +158,12 @@ def test_partial_coverage_pixels_are_uncomposited(factors):
     samples, _ = load_view(ds, ws.resolve_input("visibility").path, "train_000", GRID, 0)
     row = (samples.pixel == EDGE["pixel"]).nonzero()[0, 0]
     np.testing.assert_allclose(samples.rgb[row].numpy(), EDGE["radiance"], rtol=2e-3)
+
+
+def test_a_changed_preset_is_not_a_cache_hit(factors, monkeypatch):
+    """The resolved config is a cache source: the same params under a changed preset definition
+    make a new version."""
+    ws, art = factors
+    monkeypatch.setitem(PRESETS, "fast", {**PRESETS["fast"], "lr": 1e-3})
+    changed = factorize.run(ws, {"brdf": "lambert", "iters": 60, "rays": 256})
+    assert changed.ref != art.ref and changed.params == art.params
