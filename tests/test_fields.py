@@ -186,7 +186,7 @@ def test_grid_smoothness_closed_form_for_a_linear_level():
     x = torch.linspace(-1.0, 1.0, res).view(res, 1, 1).expand(res, res, res).reshape(-1, 1)
     field.sdf_levels[0].data.copy_(a * x)
     assert float(field.smoothness().detach()) == pytest.approx((2 * a) ** 2, rel=1e-5)
-    assert float(field.smoothness(torch.Generator().manual_seed(0), n_cells=64)) == pytest.approx((2 * a) ** 2, rel=1e-5)
+    assert float(field.smoothness(torch.Generator().manual_seed(0), n_cells=64).detach()) == pytest.approx((2 * a) ** 2, rel=1e-5)
 
 
 @pytest.mark.parametrize("backend", ["torch", "numba"])
