@@ -103,8 +103,8 @@ def canonical(obj: Any) -> Any:
 
 
 def digest(obj: Any) -> str:
-    """16 hex digits of the sha256 of ``obj``'s :func:`canonical` JSON (configs as cache sources)."""
-    return hashlib.sha256(json.dumps(canonical(obj), sort_keys=True).encode()).hexdigest()[:16]
+    """16 hex digits of the sha256 of ``obj``'s JSON in :func:`canonical` form (configs as cache sources)."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def library_versions() -> dict[str, str]:

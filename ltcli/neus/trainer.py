@@ -175,8 +175,8 @@ class Trainer:
                             device=self.device)
         if pool is not None:
             idx = pool[idx]
-        rgb, alpha = rays.rgb[idx], rays.alpha[idx]
-        out = render_rays(self.model.field, self.model.inv_s(), rays.origins[idx], rays.dirs[idx], self.background,
+        rgb, alpha, origins, dirs = rays.rgb[idx], rays.alpha[idx], rays.origins[idx], rays.dirs[idx]
+        out = render_rays(self.model.field, self.model.inv_s(), origins, dirs, self.background,
                           cfg.render, cos_anneal_ratio=cos_anneal_ratio(self.step, cfg.iters, cfg.anneal_frac),
                           perturb=True, generator=self.gen, create_graph=True, occupancy=occ)
         if cfg.loss_space == "srgb":
@@ -204,7 +204,7 @@ class Trainer:
             loss = loss + cfg.smooth_weight * sm
             terms["smooth"] = float(sm.detach())
         if cfg.normal_smooth_weight > 0:
-            pts = surface_points(rays.origins[idx], rays.dirs[idx], out["depth"], out["weight_sum"])
+            pts = surface_points(origins, dirs, out["depth"], out["weight_sum"])
             ns = normal_smoothness(self.model.field, pts, cfg.normal_smooth_radius, self.gen)
             loss = loss + cfg.normal_smooth_weight * ns
             terms["normal_smooth"] = float(ns.detach())
