@@ -102,19 +102,19 @@ class _TrilerpNumba(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, g_val, g_grad):                                         # noqa: D102
-        from ltcli.fields.trilinear_numba import scatter_rows, trilerp_backward_rows
+        from ltcli.fields.trilinear_numba import trilerp_backward_dense, trilerp_backward_rows
         (u,) = ctx.saved_tensors
         c_dim = ctx.table_shape[1]
         g_val = torch.zeros(u.shape[0], c_dim, dtype=u.dtype) if g_val is None else g_val
         use_grad = ctx.with_grad and g_grad is not None
         gg = g_grad.contiguous().numpy() if use_grad else np.zeros((1, 1, 3), dtype=g_val.numpy().dtype)
-        rows, vals = trilerp_backward_rows(row_slot(ctx.table_shape[0]), ctx.res, u.numpy(),
-                                           g_val.contiguous().numpy(), gg, use_grad)
         if ctx.sparse:
+            rows, vals = trilerp_backward_rows(row_slot(ctx.table_shape[0]), ctx.res, u.numpy(),
+                                               g_val.contiguous().numpy(), gg, use_grad)
             d_table = _table_grad(torch.from_numpy(rows), torch.from_numpy(vals), ctx.table_shape, True)
             return d_table, None, None, None, None
         d_table = torch.zeros(ctx.table_shape, dtype=u.dtype)
-        scatter_rows(d_table.numpy(), rows, vals)
+        trilerp_backward_dense(d_table.numpy(), ctx.res, u.numpy(), g_val.contiguous().numpy(), gg, use_grad)
         return d_table, None, None, None, None
 
 

@@ -93,8 +93,19 @@ def trilerp_backward_rows(slot, res, u, g_val, g_grad, with_grad):
 
 
 @njit(cache=True)
-def scatter_rows(d_table, rows, vals):
-    """``d_table[rows[k]] += vals[k]`` for every k (rows (K,), vals (K, C)), in order."""
-    for k in range(rows.shape[0]):
-        for c in range(vals.shape[1]):
-            d_table[rows[k], c] += vals[k, c]
+def trilerp_backward_dense(d_table, res, u, g_val, g_grad, with_grad):
+    """``d_table`` (R^3, C) += the table gradient of ``sum g_val * val + sum g_grad * grad``
+    (as :func:`trilerp_backward_rows`, accumulated in place in the same point order, so the
+    sums are the same floats as that kernel's rows scattered into zeros)."""
+    n_pts, c_dim = u.shape[0], g_val.shape[1]
+    for n in range(n_pts):
+        i0, f0, s0 = _axis(u[n, 0], res)
+        i1, f1, s1 = _axis(u[n, 1], res)
+        i2, f2, s2 = _axis(u[n, 2], res)
+        for j in range(8):
+            k, w, gx, gy, gz = _corner(j, i0, i1, i2, f0, f1, f2, s0, s1, s2, res)
+            for c in range(c_dim):
+                acc = w * g_val[n, c]
+                if with_grad:
+                    acc += gx * g_grad[n, c, 0] + gy * g_grad[n, c, 1] + gz * g_grad[n, c, 2]
+                d_table[k, c] += acc
