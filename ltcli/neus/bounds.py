@@ -14,13 +14,14 @@ def visual_hull_mask(cameras: list[Camera], alphas: list[np.ndarray], pts: np.nd
     (alpha > threshold). Masks that are all 1 carve nothing."""
     keep = np.ones(len(pts), bool)
     for cam, a in zip(cameras, alphas):
-        uv, z = cam.project(pts)
+        idx = np.flatnonzero(keep)                  # points carved away need no further view
+        uv, z = cam.project(pts[idx])
         with np.errstate(invalid="ignore"):
             col, row = np.floor(uv[:, 0]).astype(np.int64, copy=False), np.floor(uv[:, 1]).astype(np.int64, copy=False)
         seen = (z > 0) & np.isfinite(uv).all(1) & (col >= 0) & (row >= 0) & (col < cam.width) & (row < cam.height)
-        inside = np.zeros(len(pts), bool)
+        inside = np.zeros(len(idx), bool)
         inside[seen] = a[row[seen], col[seen]] > threshold
-        keep &= inside | ~seen
+        keep[idx] = inside | ~seen
     return keep
 
 
