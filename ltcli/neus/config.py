@@ -74,7 +74,7 @@ def preset(name: str) -> TrainConfig:
     if name == "fast":
         # occupancy marching + sRGB loss + 2048 rays (render.occupancy_res=64, loss_space=srgb,
         # batch_rays=2048) measured 16.00 dB test on lego 100x100 at 800 steps, below this
-        # configuration's 17.45 dB at 600: available as overrides, not the default
+        # configuration's 17.45 dB at 600 (then with the linear loss): occupancy and 2048 rays stay overrides
         # lr_sdf 1.0, smooth_weight 0.05, mask_weight 1.0 (was 0.1, 1e-3, 0.1): blocks 64x64, 40 views,
         # 300 steps: test PSNR 17.95 -> 24.34 dB, Chamfer 5.1 -> 1.9 % of the diameter, NC 0.56 -> 0.66
         # (`ltrace run builtin:blocks?views=40&res=64 --until extract-mesh --set fit-surface.iters=300`)
@@ -92,8 +92,13 @@ def preset(name: str) -> TrainConfig:
         # thin / glossy), observed 0.608 / 0.492 / 0.829 -> 0.524 / 0.419 / 0.639 %, NC -0.004 to -0.010
         # normal smoothness 0.01 at radius 0.02 (was off): 600 steps, NC 0.875 / 0.934 / 0.870 -> 0.888 /
         # 0.941 / 0.888, Chamfer 0.0137 / 0.0198 / 0.0213 -> 0.0137 / 0.0200 / 0.0223 (README "Geometry")
+        # color loss on sRGB-encoded values (the space PSNR scores) and decay to 1e-3 of the peak (was
+        # linear, 0.1): 600 steps, blocks / thin / glossy test PSNR 34.12 / 34.16 / 33.07 -> 35.23 / 34.96 /
+        # 33.95 dB, NC 0.888 / 0.941 / 0.888 -> 0.892 / 0.944 / 0.893, Chamfer 0.0137 / 0.0200 / 0.0223 ->
+        # 0.0132 / 0.0202 / 0.0212; lego 100x100, 2000 steps: 25.32 -> 26.00 dB (README "Geometry")
         return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
-                           warmup_frac=0.02, anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048,
+                           warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
+                           anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048,
                            smooth_weight=0.015, normal_smooth_weight=0.01, normal_smooth_radius=0.02,
                            mask_weight=1.0, ckpt_every=100,
                            field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96)),
