@@ -22,13 +22,34 @@ def _axis(x, res):
 
 
 @njit(inline="always", cache=True)
-def _corner(j, i0, i1, i2, f0, f1, f2, s0, s1, s2, res):
-    """Corner j (bits dx dy dz) of the cell: flat index, weight, d weight / d u (3 values)."""
+def _corner(j, cell, res):
+    """Corner j (bits dx dy dz) of ``cell`` (from :func:`_cell`): flat index, weight, d weight / d u
+    (3 values)."""
+    i0, i1, i2, f0, f1, f2, s0, s1, s2 = cell
     dx, dy, dz = (j >> 2) & 1, (j >> 1) & 1, j & 1
     wx, wy, wz = (f0 if dx else 1.0 - f0), (f1 if dy else 1.0 - f1), (f2 if dz else 1.0 - f2)
     sx, sy, sz = (1.0 if dx else -1.0), (1.0 if dy else -1.0), (1.0 if dz else -1.0)
     k = ((i0 + dx) * res + i1 + dy) * res + i2 + dz
     return k, wx * wy * wz, sx * wy * wz * s0, wx * sy * wz * s1, wx * wy * sz * s2
+
+
+@njit(inline="always", cache=True)
+def _cell(u, n, res):
+    """Point ``n`` of ``u`` -> its cell: (cell index, fraction, d p / d x) per axis (9 values)."""
+    i0, f0, s0 = _axis(u[n, 0], res)
+    i1, f1, s1 = _axis(u[n, 1], res)
+    i2, f2, s2 = _axis(u[n, 2], res)
+    return i0, i1, i2, f0, f1, f2, s0, s1, s2
+
+
+@njit(inline="always", cache=True)
+def _table_coef(g_val, g_grad, n, c, w, gx, gy, gz, with_grad):
+    """What a corner's table entry (channel ``c``) receives from point ``n``: its weight times the
+    value's upstream gradient, plus its weight's spatial gradient times the gradient's."""
+    acc = w * g_val[n, c]
+    if with_grad:
+        acc += gx * g_grad[n, c, 0] + gy * g_grad[n, c, 1] + gz * g_grad[n, c, 2]
+    return acc
 
 
 @njit(parallel=True, cache=True)
@@ -38,11 +59,9 @@ def trilerp_forward(table, res, u, with_grad):
     val = np.zeros((n_pts, c_dim), table.dtype)
     grad = np.zeros((n_pts, c_dim, 3 if with_grad else 0), table.dtype)
     for n in prange(n_pts):
-        i0, f0, s0 = _axis(u[n, 0], res)
-        i1, f1, s1 = _axis(u[n, 1], res)
-        i2, f2, s2 = _axis(u[n, 2], res)
+        cell = _cell(u, n, res)
         for j in range(8):
-            k, w, gx, gy, gz = _corner(j, i0, i1, i2, f0, f1, f2, s0, s1, s2, res)
+            k, w, gx, gy, gz = _corner(j, cell, res)
             for c in range(c_dim):
                 t = table[k, c]
                 val[n, c] += w * t
@@ -76,17 +95,12 @@ def trilerp_backward_rows(slot, res, u, g_val, g_grad, with_grad):
     vals = np.zeros((8 * n_pts, c_dim), g_val.dtype)
     n_rows = 0
     for n in range(n_pts):
-        i0, f0, s0 = _axis(u[n, 0], res)
-        i1, f1, s1 = _axis(u[n, 1], res)
-        i2, f2, s2 = _axis(u[n, 2], res)
+        cell = _cell(u, n, res)
         for j in range(8):
-            k, w, gx, gy, gz = _corner(j, i0, i1, i2, f0, f1, f2, s0, s1, s2, res)
+            k, w, gx, gy, gz = _corner(j, cell, res)
             r, n_rows = compact_row(slot, rows, n_rows, k)
             for c in range(c_dim):
-                acc = w * g_val[n, c]
-                if with_grad:
-                    acc += gx * g_grad[n, c, 0] + gy * g_grad[n, c, 1] + gz * g_grad[n, c, 2]
-                vals[r, c] += acc
+                vals[r, c] += _table_coef(g_val, g_grad, n, c, w, gx, gy, gz, with_grad)
     for r in range(n_rows):
         slot[rows[r]] = -1
     return rows[:n_rows], vals[:n_rows]
@@ -99,13 +113,8 @@ def trilerp_backward_dense(d_table, res, u, g_val, g_grad, with_grad):
     sums are the same floats as that kernel's rows scattered into zeros)."""
     n_pts, c_dim = u.shape[0], g_val.shape[1]
     for n in range(n_pts):
-        i0, f0, s0 = _axis(u[n, 0], res)
-        i1, f1, s1 = _axis(u[n, 1], res)
-        i2, f2, s2 = _axis(u[n, 2], res)
+        cell = _cell(u, n, res)
         for j in range(8):
-            k, w, gx, gy, gz = _corner(j, i0, i1, i2, f0, f1, f2, s0, s1, s2, res)
+            k, w, gx, gy, gz = _corner(j, cell, res)
             for c in range(c_dim):
-                acc = w * g_val[n, c]
-                if with_grad:
-                    acc += gx * g_grad[n, c, 0] + gy * g_grad[n, c, 1] + gz * g_grad[n, c, 2]
-                d_table[k, c] += acc
+                d_table[k, c] += _table_coef(g_val, g_grad, n, c, w, gx, gy, gz, with_grad)
