@@ -47,7 +47,8 @@ class GeometryBenchConfig:
     resolution: int = 256
     largest_component: bool = False
     dtu_downscale: int = 8
-    dtu_min_views: int = 2                 # DTU's clean mesh: drop what fewer views constrain (then flecks)
+    dtu_min_views: int = 2                 # DTU's clean mesh: drop what fewer views see (its flecks go with
+                                           # the largest piece)
     budget_s: float = 600.0
     fit_params: dict[str, Any] = field(default_factory=dict)
     mesh_params: dict[str, Any] = field(default_factory=dict)

@@ -107,14 +107,14 @@ class _TrilerpNumba(torch.autograd.Function):
         c_dim = ctx.table_shape[1]
         g_val = torch.zeros(u.shape[0], c_dim, dtype=u.dtype) if g_val is None else g_val
         use_grad = ctx.with_grad and g_grad is not None
-        gg = g_grad.contiguous().numpy() if use_grad else np.zeros((1, 1, 3), dtype=g_val.numpy().dtype)
+        gv = g_val.contiguous().numpy()
+        gg = g_grad.contiguous().numpy() if use_grad else np.zeros((1, 1, 3), dtype=gv.dtype)
         if ctx.sparse:
-            rows, vals = trilerp_backward_rows(row_slot(ctx.table_shape[0]), ctx.res, u.numpy(),
-                                               g_val.contiguous().numpy(), gg, use_grad)
+            rows, vals = trilerp_backward_rows(row_slot(ctx.table_shape[0]), ctx.res, u.numpy(), gv, gg, use_grad)
             d_table = _table_grad(torch.from_numpy(rows), torch.from_numpy(vals), ctx.table_shape, True)
             return d_table, None, None, None, None
         d_table = torch.zeros(ctx.table_shape, dtype=u.dtype)
-        trilerp_backward_dense(d_table.numpy(), ctx.res, u.numpy(), g_val.contiguous().numpy(), gg, use_grad)
+        trilerp_backward_dense(d_table.numpy(), ctx.res, u.numpy(), gv, gg, use_grad)
         return d_table, None, None, None, None
 
 
