@@ -19,7 +19,8 @@ from ltcli.neus.renderer import RenderConfig, render_rays
 from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
 from ltcli.neus.schedule import cos_anneal_ratio, lr_factor
 from ltcli.neus.trainer import Trainer
-from ltcli.neus.views import RayBank
+from ltcli.metrics.image import psnr
+from ltcli.neus.views import RayBank, render_view
 
 
 class ExactSphere(SurfaceField):
@@ -232,6 +233,49 @@ def test_occupancy_grid_keeps_exactly_the_cells_near_the_surface():
     assert not bool(carved.occ.any())                                                # the prior bounds it
 
 
+class DecodedSphere(ExactSphere):
+    """The exact sphere with a position-dependent color through the decoder split: shading inputs
+    are the point itself, decoded as ``0.5 + 0.4 sin(3 x)``; counts the decoder's points."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.decoded = 0
+
+    def shading_inputs(self, x, normals, features):
+        return x
+
+    def decode_radiance(self, inputs, view_dirs):
+        self.decoded += len(inputs)
+        return 0.5 + 0.4 * torch.sin(3.0 * inputs)
+
+    radiance = SurfaceField.radiance
+
+
+@pytest.mark.parametrize("marched, min_weight", [(False, 0.0), (False, 1e-4), (True, 1e-4)])
+def test_deferred_shading_decodes_once_per_ray_the_color_at_the_analytic_hit(marched, min_weight):
+    o, d = _rays()
+    bg = torch.tensor([1.0, 1.0, 1.0])
+    occ = None
+    if marched:
+        occ = OccupancyGrid(torch.tensor([[-0.8] * 3, [0.8] * 3]), 16)
+        occ.update(ExactSphere(), 1000.0)
+    cfg = RenderConfig(64, 64, 4, bound_radius=1.0, occupancy_res=16 if marched else 0, march_samples=512,
+                       min_shade_weight=min_weight)
+    per_sample, deferred = DecodedSphere(), DecodedSphere()
+    ref = render_rays(per_sample, torch.tensor(1000.0), o, d, bg, cfg, occupancy=occ)
+    cfg.deferred_shading = True
+    out = render_rays(deferred, torch.tensor(1000.0), o, d, bg, cfg, occupancy=occ)
+    t = _analytic_depth(o, d)
+    hit = torch.isfinite(t)
+    # one decoder call per ray that has weight, against one per shaded sample
+    assert deferred.decoded <= len(o) and per_sample.decoded > 4 * deferred.decoded
+    truth = 0.5 + 0.4 * torch.sin(3.0 * (o[hit] + t[hit, None] * d[hit]))     # the color at the exact hit
+    assert torch.allclose(out["color"][hit], truth, atol=2e-3)
+    assert torch.allclose(out["color"], ref["color"], atol=2e-3)
+    assert torch.allclose(out["color"][~hit], bg.expand(2, 3), atol=2e-3)
+    assert torch.equal(out["weight_sum"], ref["weight_sum"]) and torch.equal(out["depth"], ref["depth"])
+
+
 def test_marched_rendering_on_the_exact_sphere_gives_analytic_opacity_depth_and_background():
     field = ExactSphere()
     o, d = _rays()
@@ -276,14 +320,30 @@ def _tiny_cfg(iters: int, **kw) -> TrainConfig:
     return cfg
 
 
-@pytest.mark.parametrize("occupancy_res, sparse_from", [(0, 0), (8, 0), (0, 24)])
-def test_resume_continues_bit_for_bit(tmp_path, occupancy_res, sparse_from):
+def test_deferred_shading_trains_the_sphere_to_its_exact_render(tmp_path):
+    torch.set_num_threads(1)
+    cfg = _tiny_cfg(150)
+    cfg.batch_rays = 256
+    cfg.render.deferred_shading = True
+    trainer = Trainer(cfg, RayBank.from_views(scene.views(12, 24)), [], scene.WHITE, tmp_path, progress=False)
+    trainer.train()
+    held_out = scene.views(2, 24, seed=7)
+    for v in held_out:
+        img = render_view(trainer.model, v, scene.WHITE, cfg.render, hits=False)["color"]
+        # measured 33.2 / 30.9 dB (per-sample shading: 32.4 / 31.1; after 10 steps: 24.3 / 20.7)
+        assert psnr(img, v.rgb.numpy()) > 28.0
+
+
+@pytest.mark.parametrize("occupancy_res, sparse_from, deferred", [(0, 0, False), (8, 0, False), (0, 24, False),
+                                                                 (8, 0, True)])
+def test_resume_continues_bit_for_bit(tmp_path, occupancy_res, sparse_from, deferred):
     torch.set_num_threads(1)
     vs = scene.views(4, 12)
     bank = RayBank.from_views(vs)
     cfg = _tiny_cfg(8, occ_every=2, occ_warmup=0.25)
     cfg.render.occupancy_res = occupancy_res                       # hierarchical sampler / occupancy marching
     cfg.field.sparse_from = sparse_from                            # dense tables / the 24^3 level on RowAdam
+    cfg.render.deferred_shading = deferred                         # radiance per sample / per ray
     full = Trainer(cfg, bank, [], scene.WHITE, tmp_path / "full", progress=False)
     full.train()
     part = Trainer(cfg, bank, [], scene.WHITE, tmp_path / "part", progress=False)

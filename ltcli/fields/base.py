@@ -13,7 +13,8 @@ from torch import nn
 class SurfaceField(nn.Module):
     """A signed distance field with a geometry feature, and a view-dependent radiance field.
 
-    Subclasses implement :meth:`sdf_and_features`, :meth:`sdf_gradient` and :meth:`radiance`.
+    Subclasses implement :meth:`sdf_and_features`, :meth:`sdf_gradient`, :meth:`shading_inputs` and
+    :meth:`decode_radiance` (their composition is :meth:`radiance`).
     """
 
     #: width of the geometry feature passed from the SDF to the radiance field
@@ -35,11 +36,22 @@ class SurfaceField(nn.Module):
         """
         raise NotImplementedError
 
+    def shading_inputs(self, x: torch.Tensor, normals: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """Points (N, 3), SDF gradients (N, 3), geometry features (N, F) -> the radiance decoder's
+        per-point inputs (N, K): everything it sees but the view direction. Deferred shading
+        averages them along a ray (compositing weights) and decodes once per ray."""
+        raise NotImplementedError
+
+    def decode_radiance(self, inputs: torch.Tensor, view_dirs: torch.Tensor) -> torch.Tensor:
+        """Shading inputs (N, K) (:meth:`shading_inputs`, or their weighted mean along a ray),
+        unit ray directions (N, 3) (camera -> point) -> linear RGB (N, 3) in [0, 1]."""
+        raise NotImplementedError
+
     def radiance(self, x: torch.Tensor, normals: torch.Tensor, view_dirs: torch.Tensor,
                  features: torch.Tensor) -> torch.Tensor:
         """Points (N, 3), SDF gradients (N, 3), unit ray directions (N, 3) (camera -> point),
         geometry features (N, F) -> linear RGB (N, 3) in [0, 1]."""
-        raise NotImplementedError
+        return self.decode_radiance(self.shading_inputs(x, normals, features), view_dirs)
 
     def surface_box(self) -> torch.Tensor | None:
         """(2, 3) min / max corners of a box that holds the whole surface (normalized frame), or

@@ -150,13 +150,17 @@ class GridField(SurfaceField):
             sdf, grad = self._sdf(x, with_grad=True)
         return sdf, grad, x.new_zeros(x.shape[0], 0)
 
-    def radiance(self, x: torch.Tensor, normals: torch.Tensor, view_dirs: torch.Tensor,
-                 features: torch.Tensor) -> torch.Tensor:
+    def shading_inputs(self, x: torch.Tensor, normals: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """[color grid features (N, C * levels), unit normal (N, 3)]."""
         u = self._unit(x)
         feat = torch.cat([trilerp(t, r, u, with_grad=False, sparse=self._sparse(r))[0]
                           for t, r in zip(self.color_levels, self.color_resolutions)], dim=-1)
         n = normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-        h = torch.cat([feat, frequency_encoding(view_dirs, self.n_freqs_view), n], dim=-1)
+        return torch.cat([feat, n], dim=-1)
+
+    def decode_radiance(self, inputs: torch.Tensor, view_dirs: torch.Tensor) -> torch.Tensor:
+        """The decoder on [features, PE(view dir), normal]."""
+        h = torch.cat([inputs[:, :-3], frequency_encoding(view_dirs, self.n_freqs_view), inputs[:, -3:]], dim=-1)
         return torch.sigmoid(self.decoder(h))
 
     # --------------------------------------------------------------- regularization

@@ -71,9 +71,9 @@ class RadianceMLP(nn.Module):
         dims = [d_in] + [width] * n_layers + [3]
         self.layers = nn.ModuleList(weight_norm(nn.Linear(dims[i], dims[i + 1])) for i in range(len(dims) - 1))
 
-    def forward(self, x: torch.Tensor, normals: torch.Tensor, view_dirs: torch.Tensor,
-                features: torch.Tensor) -> torch.Tensor:
-        h = torch.cat([x, frequency_encoding(view_dirs, self.n_freqs_view), normals, features], dim=-1)
+    def forward(self, inputs: torch.Tensor, view_dirs: torch.Tensor) -> torch.Tensor:
+        """``inputs`` (N, 6 + F): [x, normal, feature]; unit ``view_dirs`` (N, 3)."""
+        h = torch.cat([inputs[:, :3], frequency_encoding(view_dirs, self.n_freqs_view), inputs[:, 3:]], dim=-1)
         for i, lin in enumerate(self.layers):
             h = lin(h)
             if i < len(self.layers) - 1:
@@ -104,6 +104,9 @@ class MLPField(SurfaceField):
             sdf, feat, grad = sdf.detach(), feat.detach(), grad.detach()
         return sdf, grad, feat
 
-    def radiance(self, x: torch.Tensor, normals: torch.Tensor, view_dirs: torch.Tensor,
-                 features: torch.Tensor) -> torch.Tensor:
-        return self.color_net(x, normals, view_dirs, features)
+    def shading_inputs(self, x: torch.Tensor, normals: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """[x, normal (the SDF gradient as is), SDF feature]."""
+        return torch.cat([x, normals, features], dim=-1)
+
+    def decode_radiance(self, inputs: torch.Tensor, view_dirs: torch.Tensor) -> torch.Tensor:
+        return self.color_net(inputs, view_dirs)

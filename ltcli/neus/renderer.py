@@ -4,7 +4,9 @@ For a section [z_i, z_{i+1}] the discrete opacity is
 ``alpha_i = max((Phi_s(f(p_i)) - Phi_s(f(p_{i+1}))) / Phi_s(f(p_i)), 0)`` with ``Phi_s`` the
 logistic CDF of sharpness ``s`` (Wang et al. 2021, eq. 13); the SDF at the section ends is
 estimated from its mid-point value and the SDF's slope along the ray. Radiance is composited
-over the dataset background: ``C = sum w_i c_i + (1 - sum w_i) * background``.
+over the dataset background: ``C = sum w_i c_i + (1 - sum w_i) * background`` (or, with deferred
+shading, ``C = W c + (1 - W) * background``, ``c`` decoded once from the weighted mean of the
+samples' decoder inputs, ``W = sum w_i``).
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ class RenderConfig:
                                       # the field's surface box (when it has one), not the whole sphere chord
     min_shade_weight: float = 0.0     # > 0: radiance only at samples of larger compositing weight (the
                                       # others show the background: a color error below their weight)
+    deferred_shading: bool = False    # decode radiance once per ray, from the weighted mean of the shaded
+                                      # samples' decoder inputs (:func:`shade_deferred`), not at every sample
 
 
 def _section_alpha(prev_sdf: torch.Tensor, next_sdf: torch.Tensor, inv_s: torch.Tensor | float) -> torch.Tensor:
@@ -109,6 +113,31 @@ def shade(field: SurfaceField, x: torch.Tensor, grad: torch.Tensor, dirs: torch.
     return rgb.index_copy(0, keep, field.radiance(x[keep], grad[keep], dirs[keep], feat[keep]))
 
 
+def shade_deferred(field: SurfaceField, x: torch.Tensor, grad: torch.Tensor, ray_dirs: torch.Tensor,
+                   feat: torch.Tensor, weights: torch.Tensor, ray: torch.Tensor, background: torch.Tensor,
+                   min_weight: float) -> torch.Tensor:
+    """Deferred shading: composited color (R, 3) of R rays from N samples (points, SDF gradients,
+    features; compositing weights (N,); ``ray`` (N,) the index of each sample's ray).
+
+    The samples whose weight exceeds ``min_weight`` (all when it is 0) give their decoder inputs
+    (:meth:`SurfaceField.shading_inputs`), averaged per ray with their weights (total ``W``); the
+    field decodes that mean once along the ray direction ``ray_dirs`` (R, 3) to ``c``, and the pixel
+    is ``W c + (1 - W) background``. Where one surface holds the weight (a sharp SDF) this equals
+    per-sample compositing with the decoder at the surface, at one decoder call per ray instead of
+    one per shaded sample."""
+    n_r = ray_dirs.shape[0]
+    keep = (weights.detach() > min_weight).nonzero()[:, 0] if min_weight > 0.0 else None
+    if keep is not None:
+        x, grad, feat, weights, ray = x[keep], grad[keep], feat[keep], weights[keep], ray[keep]
+    h = field.shading_inputs(x, grad, feat)
+    w_sum = weights.new_zeros(n_r).index_add(0, ray, weights)
+    h_ray = h.new_zeros(n_r, h.shape[1]).index_add(0, ray, weights[:, None] * h) / w_sum.clamp_min(1e-8)[:, None]
+    lit = (w_sum.detach() > 0).nonzero()[:, 0]
+    rgb = background.to(h.dtype)[None, :].expand(n_r, 3).index_copy(
+        0, lit, field.decode_radiance(h_ray[lit], ray_dirs[lit]))
+    return w_sum[:, None] * rgb + (1.0 - w_sum)[:, None] * background[None, :]
+
+
 def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor, dirs: torch.Tensor,
                 background: torch.Tensor, cfg: RenderConfig, *, cos_anneal_ratio: float = 1.0,
                 perturb: bool = False, generator: torch.Generator | None = None,
@@ -151,10 +180,15 @@ def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor,
     sdf, grad, feat = field.sdf_gradient(flat, create_graph=create_graph)
     alpha = _neus_alpha(sdf, grad, dirs_s, dists.reshape(-1), inv_s, cos_anneal_ratio).reshape(n_r, n_s)
     weights = alpha_to_weights(alpha)
-    rgb = shade(field, flat, grad, dirs_s, feat, weights.reshape(-1), background, cfg.min_shade_weight
-                ).reshape(n_r, n_s, 3)
     weight_sum = weights.sum(-1)
-    color = (weights[..., None] * rgb).sum(1) + (1.0 - weight_sum)[:, None] * background[None, :]
+    if cfg.deferred_shading:
+        ray = torch.arange(n_r, device=flat.device).repeat_interleave(n_s)
+        color = shade_deferred(field, flat, grad, dirs, feat, weights.reshape(-1), ray, background,
+                               cfg.min_shade_weight)
+    else:
+        rgb = shade(field, flat, grad, dirs_s, feat, weights.reshape(-1), background, cfg.min_shade_weight
+                    ).reshape(n_r, n_s, 3)
+        color = (weights[..., None] * rgb).sum(1) + (1.0 - weight_sum)[:, None] * background[None, :]
     relax = (flat.norm(dim=-1) < 1.2 * cfg.bound_radius).to(grad.dtype)
     unit_n = (grad / grad.norm(dim=-1, keepdim=True).clamp_min(1e-9)).reshape(n_r, n_s, 3)
     return {
@@ -202,12 +236,15 @@ def render_rays_marched(field: SurfaceField, inv_s: torch.Tensor, origins: torch
     sdf, grad, feat = field.sdf_gradient(x, create_graph=create_graph)
     a = _neus_alpha(sdf, grad, d, torch.full_like(sdf, dt), inv_s, cos_anneal_ratio)
     w = alpha_to_weights(torch.zeros(z.shape, dtype=a.dtype, device=z.device).index_put((ri, si), a))[ri, si]
-    rgb = shade(field, x, grad, d, feat, w, background, cfg.min_shade_weight)
     zeros = torch.zeros(n_r, dtype=a.dtype, device=z.device)
     weight_sum = zeros.index_add(0, ri, w)
     unit_n = grad / grad.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-    color = (torch.zeros(n_r, 3, dtype=a.dtype, device=z.device).index_add(0, ri, w[:, None] * rgb)
-             + (1.0 - weight_sum)[:, None] * background[None, :])
+    if cfg.deferred_shading:
+        color = shade_deferred(field, x, grad, dirs, feat, w, ri, background, cfg.min_shade_weight)
+    else:
+        rgb = shade(field, x, grad, d, feat, w, background, cfg.min_shade_weight)
+        color = (torch.zeros(n_r, 3, dtype=a.dtype, device=z.device).index_add(0, ri, w[:, None] * rgb)
+                 + (1.0 - weight_sum)[:, None] * background[None, :])
     return {
         "color": color,
         "weight_sum": weight_sum,
