@@ -11,6 +11,7 @@ import torch
 import neus_sphere_scene as scene
 from ltcli.errors import LtraceError
 from ltcli.fields import FieldConfig, SurfaceField, build_field
+from ltcli.metrics.image import psnr
 from ltcli.neus.config import TrainConfig, preset
 from ltcli.neus.hitpoints import render_hits
 from ltcli.neus.occupancy import OccupancyGrid
@@ -19,7 +20,6 @@ from ltcli.neus.renderer import RenderConfig, render_rays
 from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
 from ltcli.neus.schedule import cos_anneal_ratio, lr_factor
 from ltcli.neus.trainer import Trainer
-from ltcli.metrics.image import psnr
 from ltcli.neus.views import RayBank, render_view
 
 
