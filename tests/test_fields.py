@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -206,6 +207,30 @@ def test_trilinear_sparse_table_gradient_is_the_dense_one_on_the_touched_rows(ba
     rows = sparse.coalesce().indices()[0]
     assert set(rows.tolist()) == set(dense.abs().sum(1).nonzero()[:, 0].tolist())
     assert rows.numel() <= 2 ** 3 * 8                                       # cells of [0, 0.3]^3 at 6^3 nodes
+
+
+@pytest.mark.parametrize("n_parts", [1, 2, 5, 40])
+def test_trilinear_dense_backward_is_the_same_floats_for_any_number_of_parallel_parts(n_parts):
+    """The dense Numba backward splits the table into slabs of rows, one per thread: each row must
+    still sum its terms in point order, so float32 results equal the serial kernel's bit for bit
+    (clustered points leave some parts empty; points outside the cube are clamped)."""
+    from ltcli.fields.trilinear_numba import trilerp_backward_dense, trilerp_backward_rows
+    g = torch.Generator().manual_seed(8)
+    u = torch.cat([torch.rand(3000, 3, generator=g) * 0.2 + 0.4,          # a cluster in a few slabs
+                   torch.rand(1000, 3, generator=g) * 1.4 - 0.2]).numpy()  # all over, some outside
+    gv, gg = torch.randn(4000, 3, generator=g).numpy(), torch.randn(4000, 3, 3, generator=g).numpy()
+    res = 17
+    rows, vals = trilerp_backward_rows(np.full(res ** 3, -1, np.int32), res, u, gv, gg, True)
+    serial = np.zeros((res ** 3, 3), np.float32)
+    serial[rows] = vals
+    dense = np.zeros((res ** 3, 3), np.float32)
+    trilerp_backward_dense(dense, res, u, gv, gg, True, n_parts)
+    assert np.array_equal(dense, serial)
+    # and it is the table gradient (the torch backend's, up to float32 rounding)
+    table = torch.zeros(res ** 3, 3, dtype=torch.float64, requires_grad=True)
+    val, grad = trilerp(table, res, torch.from_numpy(u).double(), with_grad=True, backend="torch")
+    ((val * torch.from_numpy(gv).double()).sum() + (grad * torch.from_numpy(gg).double()).sum()).backward()
+    assert np.allclose(dense, table.grad.numpy(), rtol=1e-4, atol=1e-3)
 
 
 def test_grid_field_sparse_gradients_equal_the_dense_ones():

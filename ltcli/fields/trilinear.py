@@ -13,6 +13,7 @@ Query points get no gradient (they are samples on rays, not parameters).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import torch
 
@@ -114,7 +115,7 @@ class _TrilerpNumba(torch.autograd.Function):
             d_table = _table_grad(torch.from_numpy(rows), torch.from_numpy(vals), ctx.table_shape, True)
             return d_table, None, None, None, None
         d_table = torch.zeros(ctx.table_shape, dtype=u.dtype)
-        trilerp_backward_dense(d_table.numpy(), ctx.res, u.numpy(), gv, gg, use_grad)
+        trilerp_backward_dense(d_table.numpy(), ctx.res, u.numpy(), gv, gg, use_grad, numba.get_num_threads())
         return d_table, None, None, None, None
 
 

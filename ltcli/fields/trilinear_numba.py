@@ -1,8 +1,10 @@
 """Numba CPU kernels of :mod:`ltcli.fields.trilinear`: the same interpolant, value, spatial
 gradient and table backward, computed point by point without (N, 8, C) intermediates.
 
-Forward is parallel over points (each point independent, so deterministic); the backward
-accumulates per touched table row serially, in point order, so it is deterministic too.
+Forward is parallel over points (each point independent, so deterministic). The backward
+accumulates each touched table row in point order, so it is deterministic too and the same
+floats for any thread count: the sparse-rows kernel is serial, the dense one parallel over
+slabs of rows.
 Arrays: ``table`` (R^3, C), ``u`` (N, 3) in the unit cube (clamped), float32 or float64.
 """
 
@@ -107,14 +109,47 @@ def trilerp_backward_rows(slot, res, u, g_val, g_grad, with_grad):
 
 
 @njit(cache=True)
-def trilerp_backward_dense(d_table, res, u, g_val, g_grad, with_grad):
+def _slab_bounds(res, u, n_parts):
+    """Split the table's x-slabs (rows ``i * R^2 .. (i + 1) * R^2``) into ``n_parts`` contiguous
+    ranges holding about equal numbers of the points' corners -> bounds (n_parts + 1,) int64 in
+    slabs: part t owns slabs ``bounds[t] <= i < bounds[t + 1]``."""
+    counts = np.zeros(res, np.int64)
+    for n in range(u.shape[0]):
+        i0, _, _ = _axis(u[n, 0], res)
+        counts[i0] += 1
+        counts[i0 + 1] += 1
+    bounds = np.full(n_parts + 1, res, np.int64)
+    bounds[0] = 0
+    total, acc, t = 2 * u.shape[0], 0, 1
+    for i in range(res):
+        acc += counts[i]
+        while t < n_parts and acc * n_parts >= t * total:
+            bounds[t] = i + 1
+            t += 1
+    return bounds
+
+
+@njit(parallel=True, cache=True)
+def trilerp_backward_dense(d_table, res, u, g_val, g_grad, with_grad, n_parts):
     """``d_table`` (R^3, C) += the table gradient of ``sum g_val * val + sum g_grad * grad``
     (as :func:`trilerp_backward_rows`, accumulated in place in the same point order, so the
-    sums are the same floats as that kernel's rows scattered into zeros)."""
+    sums are the same floats as that kernel's rows scattered into zeros).
+
+    Parallel over ``n_parts`` ranges of x-slabs of the table (:func:`_slab_bounds`; one per
+    thread): each part walks all points in order and adds only the corners in its slabs, so every
+    row still sums its terms in point order and the result does not depend on ``n_parts``."""
     n_pts, c_dim = u.shape[0], g_val.shape[1]
-    for n in range(n_pts):
-        cell = _cell(u, n, res)
-        for j in range(8):
-            k, w, gx, gy, gz = _corner(j, cell, res)
-            for c in range(c_dim):
-                d_table[k, c] += _table_coef(g_val, g_grad, n, c, w, gx, gy, gz, with_grad)
+    bounds = _slab_bounds(res, u, n_parts)
+    for t in prange(n_parts):
+        lo, hi = bounds[t], bounds[t + 1]
+        for n in range(n_pts):
+            i0, _, _ = _axis(u[n, 0], res)
+            if i0 + 1 < lo or i0 >= hi:
+                continue
+            cell = _cell(u, n, res)
+            for j in range(8):
+                if not (lo <= i0 + ((j >> 2) & 1) < hi):
+                    continue
+                k, w, gx, gy, gz = _corner(j, cell, res)
+                for c in range(c_dim):
+                    d_table[k, c] += _table_coef(g_val, g_grad, n, c, w, gx, gy, gz, with_grad)
