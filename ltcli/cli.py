@@ -191,7 +191,11 @@ def bench_fit_surface_cmd(
     iters: Optional[int] = typer.Option(None, "--iters", min=1, help="Training steps (default: the preset's)."),
     batch_rays: Optional[int] = typer.Option(None, "--batch-rays", min=1),
     val_every: int = typer.Option(250, "--val-every", min=1, help="Validation PSNR every N steps (the time curve)."),
-    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch threads (default: torch's)."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch and Numba threads (default: torch's, "
+                                          "Numba's: the cores)."),
+    overrides: Optional[list[str]] = typer.Option(None, "--set", help="fit-surface parameter fit-surface.KEY=VALUE (VALUE "
+                                                  "read as JSON), as in `ltrace run`, e.g. --set "
+                                                  "'fit-surface.overrides={\"render.deferred_shading\": true}'."),
     workspace: Optional[Path] = WorkspaceOpt,
 ) -> None:
     """Fit a surface on a real scene: validation PSNR vs wall time, then test PSNR/SSIM (8 views)."""
@@ -199,6 +203,7 @@ def bench_fit_surface_cmd(
     import os
     import tempfile
 
+    import numba
     import torch
     from rich.console import Console
     from rich.table import Table
@@ -206,8 +211,12 @@ def bench_fit_surface_cmd(
 
     from ltcli.workspace import Workspace
 
+    sets = _parse_overrides(overrides or [])
+    if any(sets[k] for k in sets if k != "fit-surface"):
+        raise LtraceError("bench fit-surface: --set takes fit-surface.KEY=VALUE only")
     if threads is not None:
         torch.set_num_threads(threads)
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     from ltcli.paths import data_root
 
     root = data or data_root()
@@ -218,11 +227,12 @@ def bench_fit_surface_cmd(
         ws = Workspace(workspace if workspace is not None else Path(tmp))
         ingest.run(ws, {"path": str(src), "downscale": downscale})
         art = fit_surface.run(ws, {"preset": preset, "iters": iters, "batch_rays": batch_rays,
-                                   "val_every": val_every, "test_views": 8})
+                                   "val_every": val_every, "test_views": 8, **sets["fit-surface"]})
         history = json.loads((art.path / "history.json").read_text())
         m = art.metrics
     table = Table(title=f"ltrace bench fit-surface: {scene} /{downscale}, preset {preset}, "
-                        f"{torch.get_num_threads()} threads")
+                        f"{torch.get_num_threads()} threads" + "".join(f", {k}={json.dumps(v)}"
+                                                                       for k, v in sets["fit-surface"].items()))
     for col in ("step", "wall min", "CPU min", "val PSNR dB"):
         table.add_column(col, justify="right")
     for h in history:

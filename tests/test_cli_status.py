@@ -47,3 +47,9 @@ def test_help_lists_every_stage():
     for stage in ("ingest", "fit-surface", "extract-mesh", "visibility", "factorize", "relight",
                   "evaluate", "run", "status"):
         assert stage in r.stdout
+
+
+def test_bench_fit_surface_refuses_a_set_for_another_stage_in_one_line(tmp_path):
+    r = run(["bench", "fit-surface", "--set", "extract-mesh.resolution=64"], tmp_path, tmp_path / "runs")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == "error: bench fit-surface: --set takes fit-surface.KEY=VALUE only"
