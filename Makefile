@@ -36,13 +36,18 @@ DEMO_SETS  ?= --set fit-surface.iters=800 --set extract-mesh.resolution=128 --se
 demo: setup
 	LTRACE_PROBES="$(PROBES)" $(LTRACE) run '$(DEMO_SCENE)' --preset fast $(DEMO_SETS)
 
-# Benchmarks print tables (speed is never asserted in tests). Heavy: tens of minutes.
+# Benchmarks print tables (speed is never asserted in tests). Heavy: over an hour; run it alone.
+# Lego at 200x200 runs the overrides that score best on it (README "Geometry": lego alone on two threads).
+LEGO_OVERRIDES := {"lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true}
+
 bench: setup
 	$(LTRACE) bench ingest
 	$(LTRACE) bench synth
 	$(LTRACE) bench visibility
 	$(LTRACE) bench relight --probe $(PROBES)/city.exr
 	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 4 --iters 2000
+	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 2 --iters 13000 --val-every 2600 \
+	  --set 'fit-surface.overrides=$(LEGO_OVERRIDES)'
 	$(LTRACE) bench geometry --json runs/bench/geometry.json
 
 # The evaluation chain: blocks, thin, glossy with L-Tracing@20 and volume visibility side by side,
