@@ -203,7 +203,6 @@ def bench_fit_surface_cmd(
     import os
     import tempfile
 
-    import numba
     import torch
     from rich.console import Console
     from rich.table import Table
@@ -211,12 +210,9 @@ def bench_fit_surface_cmd(
 
     from ltcli.workspace import Workspace
 
-    sets = _parse_overrides(overrides or [])
-    if any(sets[k] for k in sets if k != "fit-surface"):
-        raise LtraceError("bench fit-surface: --set takes fit-surface.KEY=VALUE only")
+    sets = _bench_overrides("bench fit-surface", overrides or [], ("fit-surface",))
     if threads is not None:
-        torch.set_num_threads(threads)
-        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        _set_threads(threads)
     from ltcli.paths import data_root
 
     root = data or data_root()
@@ -305,8 +301,6 @@ def bench_geometry_cmd(
     normal consistency, F-score at 1 %, test PSNR, wall and CPU seconds; DTU: time and turntable."""
     import json
 
-    import numba
-    import torch
     from rich.console import Console
     from stages import extract_mesh, fit_surface, ingest
 
@@ -318,14 +312,11 @@ def bench_geometry_cmd(
     bad = [s for s in names if s not in SCENES]
     if bad or not names:
         raise LtraceError(f"--scenes: unknown {bad or scenes!r} (choose from {', '.join(SCENES)})")
-    sets = _parse_overrides(overrides or [])
-    if any(sets[k] for k in sets if k not in ("fit-surface", "extract-mesh")):
-        raise LtraceError("bench geometry: --set takes fit-surface.KEY=VALUE or extract-mesh.KEY=VALUE only")
+    sets = _bench_overrides("bench geometry", overrides or [], ("fit-surface", "extract-mesh"))
     cfg = GeometryBenchConfig(preset=preset, iters=iters, resolution=resolution, largest_component=largest_component,
                               dtu_downscale=dtu_downscale, budget_s=60.0 * budget_min, fit_params=sets["fit-surface"],
                               mesh_params=sets["extract-mesh"])
-    torch.set_num_threads(threads)
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    _set_threads(threads)
     root = data or data_root()
     records = []
     for name in names:
@@ -794,6 +785,23 @@ def _parse_overrides(items: list[str]) -> dict[str, dict]:
             out[stage][name] = value
     return out
 
+
+
+def _bench_overrides(command: str, items: list[str], stages: tuple[str, ...]) -> dict[str, dict]:
+    """:func:`_parse_overrides` for a bench ``command`` that takes ``--set`` for ``stages`` only."""
+    sets = _parse_overrides(items)
+    if any(sets[k] for k in sets if k not in stages):
+        raise LtraceError(f"{command}: --set takes {' or '.join(f'{k}.KEY=VALUE' for k in stages)} only")
+    return sets
+
+
+def _set_threads(threads: int) -> None:
+    """torch and Numba (up to its pool) threads."""
+    import numba
+    import torch
+
+    torch.set_num_threads(threads)
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
 
 def _run_relight(ws, relight_stage, probes: Optional[list[str]], extra: dict, force: bool):
     """Relight under ``probes``, default the probes the dataset has relit ground truth for
