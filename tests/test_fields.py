@@ -14,10 +14,12 @@ from ltcli.fields.encoding import encoded_dim, frequency_encoding
 from ltcli.fields.trilinear import trilerp
 
 
-def _grid_of(fn, res: int) -> torch.Tensor:
-    """Table (res^3, C) of fn at the nodes u = i / (res - 1), flat order (ix * R + iy) * R + iz."""
-    t = torch.linspace(0, 1, res, dtype=torch.float64)
-    u = torch.stack(torch.meshgrid(t, t, t, indexing="ij"), -1).reshape(-1, 3)
+def _grid_of(fn, res: int | tuple[int, int, int]) -> torch.Tensor:
+    """Table (Rx * Ry * Rz, C) of fn at the nodes u_a = i_a / (R_a - 1), flat order
+    (ix * Ry + iy) * Rz + iz (``res``: R for a cube, or (Rx, Ry, Rz))."""
+    shape = (res,) * 3 if isinstance(res, int) else res
+    t = [torch.linspace(0, 1, r, dtype=torch.float64) for r in shape]
+    u = torch.stack(torch.meshgrid(*t, indexing="ij"), -1).reshape(-1, 3)
     return fn(u)
 
 
@@ -29,6 +31,20 @@ def test_trilinear_reproduces_affine_functions_and_their_gradient():
     val, grad = trilerp(table, 9, u, with_grad=True)
     assert torch.allclose(val, u @ a.T + b, atol=1e-12)
     assert torch.allclose(grad, a[None].expand(500, 2, 3), atol=1e-10)
+
+
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_trilinear_on_a_box_grid_reproduces_affine_functions_and_their_gradient(backend):
+    """Nodes per axis (5, 9, 3): the row order and each axis' own cell size must be right, or the
+    affine function (exact for any trilinear interpolant) comes out wrong."""
+    a = torch.tensor([[0.3, -1.2, 2.0]], dtype=torch.float64)
+    table = _grid_of(lambda u: u @ a.T + 0.25, (5, 9, 3))
+    u = torch.rand(400, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(9))
+    val, grad = trilerp(table, (5, 9, 3), u, with_grad=True, backend=backend)
+    assert torch.allclose(val, u @ a.T + 0.25, atol=1e-12)
+    assert torch.allclose(grad, a[None].expand(400, 1, 3), atol=1e-10)
+    with pytest.raises(ValueError, match="no grid"):
+        trilerp(table, (5, 3, 9 + 1), u, with_grad=False, backend=backend)
 
 
 def test_trilinear_gradient_matches_finite_differences_of_the_interpolant():
@@ -153,16 +169,17 @@ def test_field_config_round_trip_and_errors():
         FieldConfig.from_dict({"kind": "grid", "bogus": 1})
 
 
+@pytest.mark.parametrize("shape", [(4, 4, 4), (3, 5, 4)])
 @pytest.mark.parametrize("backend", ["torch", "numba"])
-def test_trilinear_table_gradient_of_value_and_spatial_gradient_passes_gradcheck(backend):
+def test_trilinear_table_gradient_of_value_and_spatial_gradient_passes_gradcheck(backend, shape):
     g = torch.Generator().manual_seed(3)
-    table = torch.randn(4 ** 3, 2, dtype=torch.float64, generator=g, requires_grad=True)
+    table = torch.randn(math.prod(shape), 2, dtype=torch.float64, generator=g, requires_grad=True)
     u = torch.cat([torch.rand(30, 3, dtype=torch.float64, generator=g), torch.tensor([[1.2, 0.5, -0.1]],
                                                                                      dtype=torch.float64)])
     wv, wg = torch.randn(31, 2, dtype=torch.float64, generator=g), torch.randn(31, 2, 3, dtype=torch.float64, generator=g)
 
     def loss(t):
-        val, grad = trilerp(t, 4, u, with_grad=True, backend=backend)
+        val, grad = trilerp(t, shape, u, with_grad=True, backend=backend)
         return (val * wv).sum() + (grad * wg).sum() + grad.square().sum()
 
     assert torch.autograd.gradcheck(loss, (table,))
@@ -190,6 +207,31 @@ def test_grid_smoothness_closed_form_for_a_linear_level():
     assert float(field.smoothness(torch.Generator().manual_seed(0), n_cells=64).detach()) == pytest.approx((2 * a) ** 2, rel=1e-5)
 
 
+def test_grid_field_cubic_cells_shape_each_level_to_the_box():
+    """A box 2 x 1 x 0.5 (world units): each level gets about (R - 1)^3 cells of equal edges, the
+    field still starts as the sphere, and a linear level T = a . x scores the smoothness
+    sum_k (a_k e_k)^2 (its slope in unit-cube coordinates) on the whole level and on random cells."""
+    from ltcli.fields.grid import GridField
+
+    lo, hi = torch.tensor([-1.0, -0.5, 0.0]), torch.tensor([1.0, 0.5, 0.5])
+    field = GridField(torch.stack([lo, hi]), (9, 33), (17,), cubic_cells=True, coarse_to_fine=0.0)
+    assert field.sdf_shapes == ((17, 9, 5), (65, 33, 17)) and field.color_shapes == ((33, 17, 9),)
+    for shape in field.sdf_shapes + field.color_shapes:
+        edges = (hi - lo) / (torch.tensor(shape) - 1)
+        assert float(edges.max() / edges.min()) == pytest.approx(1.0)
+    assert [p.shape[0] for p in field.sdf_levels] == [17 * 9 * 5, 65 * 33 * 17]
+    x = lo + (hi - lo) * torch.rand(200, 3, generator=torch.Generator().manual_seed(2))
+    sdf, _ = field.sdf_and_features(x)
+    assert torch.allclose(sdf, x.norm(dim=-1) - 0.5, atol=1e-6)
+    a = torch.tensor([0.3, -0.2, 0.5])
+    for table, shape in zip(field.sdf_levels, field.sdf_shapes):
+        nodes = _grid_of(lambda u: lo.double() + u * (hi - lo).double(), shape).float()
+        table.data.copy_(nodes @ a[:, None])
+    expect = 2 * float(((a * (hi - lo)) ** 2).sum())                       # two levels
+    assert float(field.smoothness().detach()) == pytest.approx(expect, rel=1e-4)
+    assert float(field.smoothness(torch.Generator().manual_seed(0), n_cells=64).detach()) == pytest.approx(expect, rel=1e-4)
+
+
 @pytest.mark.parametrize("backend", ["torch", "numba"])
 def test_trilinear_sparse_table_gradient_is_the_dense_one_on_the_touched_rows(backend):
     g = torch.Generator().manual_seed(5)
@@ -209,8 +251,9 @@ def test_trilinear_sparse_table_gradient_is_the_dense_one_on_the_touched_rows(ba
     assert rows.numel() <= 2 ** 3 * 8                                       # cells of [0, 0.3]^3 at 6^3 nodes
 
 
+@pytest.mark.parametrize("shape", [(17, 17, 17), (11, 23, 7)])
 @pytest.mark.parametrize("n_parts", [1, 2, 5, 40])
-def test_trilinear_dense_backward_is_the_same_floats_for_any_number_of_parallel_parts(n_parts):
+def test_trilinear_dense_backward_is_the_same_floats_for_any_number_of_parallel_parts(n_parts, shape):
     """The dense Numba backward splits the table into slabs of rows, one per thread: each row must
     still sum its terms in point order, so float32 results equal the serial kernel's bit for bit
     (clustered points leave some parts empty; points outside the cube are clamped)."""
@@ -219,16 +262,16 @@ def test_trilinear_dense_backward_is_the_same_floats_for_any_number_of_parallel_
     u = torch.cat([torch.rand(3000, 3, generator=g) * 0.2 + 0.4,          # a cluster in a few slabs
                    torch.rand(1000, 3, generator=g) * 1.4 - 0.2]).numpy()  # all over, some outside
     gv, gg = torch.randn(4000, 3, generator=g).numpy(), torch.randn(4000, 3, 3, generator=g).numpy()
-    res = 17
-    rows, vals = trilerp_backward_rows(np.full(res ** 3, -1, np.int32), res, u, gv, gg, True)
-    serial = np.zeros((res ** 3, 3), np.float32)
+    n_rows = math.prod(shape)
+    rows, vals = trilerp_backward_rows(np.full(n_rows, -1, np.int32), shape, u, gv, gg, True)
+    serial = np.zeros((n_rows, 3), np.float32)
     serial[rows] = vals
-    dense = np.zeros((res ** 3, 3), np.float32)
-    trilerp_backward_dense(dense, res, u, gv, gg, True, n_parts)
+    dense = np.zeros((n_rows, 3), np.float32)
+    trilerp_backward_dense(dense, shape, u, gv, gg, True, n_parts)
     assert np.array_equal(dense, serial)
     # and it is the table gradient (the torch backend's, up to float32 rounding)
-    table = torch.zeros(res ** 3, 3, dtype=torch.float64, requires_grad=True)
-    val, grad = trilerp(table, res, torch.from_numpy(u).double(), with_grad=True, backend="torch")
+    table = torch.zeros(n_rows, 3, dtype=torch.float64, requires_grad=True)
+    val, grad = trilerp(table, shape, torch.from_numpy(u).double(), with_grad=True, backend="torch")
     ((val * torch.from_numpy(gv).double()).sum() + (grad * torch.from_numpy(gg).double()).sum()).backward()
     assert np.allclose(dense, table.grad.numpy(), rtol=1e-4, atol=1e-3)
 

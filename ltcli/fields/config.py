@@ -34,6 +34,7 @@ class FieldConfig:
     coarse_to_fine: float = 0.3
     prior_resolution: int = 0       # > 0: fixed prior grid (fit-surface sets it from the visual hull)
     sparse_from: int = 0            # tables of this resolution and finer: sparse row gradients, lazy Adam
+    cubic_cells: bool = False       # levels shaped to the box (about R^3 nodes, cubic voxels; GridField)
     # shared
     n_freqs_view: int = 4
     init_radius: float = 0.5
@@ -73,5 +74,5 @@ def build_field(cfg: FieldConfig) -> SurfaceField:
             raise LtraceError(f"field aabb must have max > min on every axis, got {cfg.aabb}")
         return GridField(torch.stack([lo, hi]), cfg.sdf_resolutions, cfg.color_resolutions, cfg.color_channels,
                          cfg.decoder_width, cfg.decoder_layers, cfg.n_freqs_view, cfg.init_radius,
-                         cfg.coarse_to_fine, cfg.prior_resolution, cfg.sparse_from)
+                         cfg.coarse_to_fine, cfg.prior_resolution, cfg.sparse_from, cfg.cubic_cells)
     raise LtraceError(f"unknown field kind '{cfg.kind}' (choose from {', '.join(FIELD_KINDS)})")

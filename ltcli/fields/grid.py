@@ -7,6 +7,9 @@ grids at increasing resolutions (e.g. 32^3, 64^3, 128^3),
 unlocked coarse-to-fine during training (a level starts at zero, so unlocking it does not change
 the field). ``u(x)`` maps the axis-aligned box ``aabb`` (normalized frame, from the scene bounds)
 to the unit cube. The gradient is the exact gradient of the interpolant (see ``trilinear``).
+A level of resolution R has R nodes on every axis, or with ``cubic_cells`` about as many cells
+shaped to the box (:meth:`GridField.level_shape`), so its voxels are cubes: a box 1.7x longer
+on one axis than another then gets 1.7x the nodes along it.
 
 Color: feature grids (R_c^3, C) at one or more resolutions, concatenated, and a tiny MLP
 decoder on [features, PE(view dir), normal].
@@ -17,6 +20,8 @@ fine level costs per step what its samples touch, not its size (coarse tables ar
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import nn
@@ -35,18 +40,22 @@ class GridField(SurfaceField):
     def __init__(self, aabb: torch.Tensor, sdf_resolutions: tuple[int, ...] = (32, 64, 128),
                  color_resolutions: tuple[int, ...] = (96,), color_channels: int = 8, decoder_width: int = 64,
                  decoder_layers: int = 2, n_freqs_view: int = 4, init_radius: float = 0.5,
-                 coarse_to_fine: float = 0.3, prior_resolution: int = 0, sparse_from: int = 0) -> None:
+                 coarse_to_fine: float = 0.3, prior_resolution: int = 0, sparse_from: int = 0,
+                 cubic_cells: bool = False) -> None:
         super().__init__()
         self.register_buffer("aabb", torch.as_tensor(aabb, dtype=torch.float32).reshape(2, 3).clone())
+        self.cubic_cells = bool(cubic_cells)
         self.sdf_resolutions = tuple(int(r) for r in sdf_resolutions)
         self.color_resolutions = tuple(int(r) for r in color_resolutions)
+        self.sdf_shapes = tuple(self.level_shape(r) for r in self.sdf_resolutions)
+        self.color_shapes = tuple(self.level_shape(r) for r in self.color_resolutions)
         self.sparse_from = int(sparse_from)
         self.init_radius = float(init_radius)
         self.coarse_to_fine = float(coarse_to_fine)
         self.n_freqs_view = n_freqs_view
-        self.sdf_levels = nn.ParameterList(nn.Parameter(torch.zeros(r ** 3, 1)) for r in self.sdf_resolutions)
-        self.color_levels = nn.ParameterList(nn.Parameter(0.1 * torch.randn(r ** 3, color_channels))
-                                             for r in self.color_resolutions)
+        self.sdf_levels = nn.ParameterList(nn.Parameter(torch.zeros(math.prod(s), 1)) for s in self.sdf_shapes)
+        self.color_levels = nn.ParameterList(nn.Parameter(0.1 * torch.randn(math.prod(s), color_channels))
+                                             for s in self.color_shapes)
         d_in = color_channels * len(self.color_resolutions) + encoded_dim(3, n_freqs_view) + 3
         layers: list[nn.Module] = []
         for _ in range(decoder_layers):
@@ -65,6 +74,23 @@ class GridField(SurfaceField):
             state_dict[prefix + "color_levels.0"] = state_dict.pop(prefix + "color_grid")
         state_dict.setdefault(prefix + "max_levels", torch.tensor(len(self.sdf_resolutions)))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def _voxel(self, res: int) -> float:
+        """Voxel edge (world units) of a level of resolution ``res``: the geometric mean extent
+        over ``res - 1`` with ``cubic_cells``, else the mean extent over ``res - 1`` (the mean of
+        its three edges)."""
+        ext = self.aabb[1] - self.aabb[0]
+        mean = float(ext.double().prod()) ** (1.0 / 3.0) if self.cubic_cells else float(ext.mean())
+        return mean / (res - 1)
+
+    def level_shape(self, res: int) -> tuple[int, int, int]:
+        """Nodes per axis (x, y, z) of a level of resolution ``res``: ``res`` on every axis, or with
+        ``cubic_cells`` ``round(extent / voxel) + 1`` (:meth:`_voxel`; at least 2), about
+        ``(res - 1)^3`` cubic cells."""
+        if not self.cubic_cells:
+            return (res, res, res)
+        h = self._voxel(res)
+        return tuple(max(2, round(float(e) / h) + 1) for e in (self.aabb[1] - self.aabb[0]).double())
 
     def prior_nodes(self) -> torch.Tensor:
         """World positions (R^3, 3) of the prior grid's nodes (R = ``prior_resolution``), in the
@@ -96,8 +122,7 @@ class GridField(SurfaceField):
         """SDF level l scaled by its voxel size (world units): Adam moves each voxel a ray touches
         by about the learning rate, so ``lr_sdf`` reads as the SDF slope change per step, the same
         at every level; the color grids at scale 1."""
-        ext = float((self.aabb[1] - self.aabb[0]).mean())
-        sdf = [(p, "sdf", ext / (r - 1), self._sparse(r)) for p, r in zip(self.sdf_levels, self.sdf_resolutions)]
+        sdf = [(p, "sdf", self._voxel(r), self._sparse(r)) for p, r in zip(self.sdf_levels, self.sdf_resolutions)]
         return sdf + [(p, "feature", 1.0, self._sparse(r)) for p, r in zip(self.color_levels, self.color_resolutions)]
 
     # --------------------------------------------------------------- coarse to fine
@@ -133,7 +158,7 @@ class GridField(SurfaceField):
             if with_grad:
                 grad = grad + g[:, 0, :] * scale
         for level in range(int(self.n_active)):
-            val, g = trilerp(self.sdf_levels[level], self.sdf_resolutions[level], u, with_grad=with_grad,
+            val, g = trilerp(self.sdf_levels[level], self.sdf_shapes[level], u, with_grad=with_grad,
                              sparse=self._sparse(self.sdf_resolutions[level]))
             sdf = sdf + val[:, 0]
             if with_grad:
@@ -153,8 +178,8 @@ class GridField(SurfaceField):
     def shading_inputs(self, x: torch.Tensor, normals: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
         """[color grid features (N, C * levels), unit normal (N, 3)]."""
         u = self._unit(x)
-        feat = torch.cat([trilerp(t, r, u, with_grad=False, sparse=self._sparse(r))[0]
-                          for t, r in zip(self.color_levels, self.color_resolutions)], dim=-1)
+        feat = torch.cat([trilerp(t, shape, u, with_grad=False, sparse=self._sparse(r))[0]
+                          for t, shape, r in zip(self.color_levels, self.color_shapes, self.color_resolutions)], dim=-1)
         n = normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-9)
         return torch.cat([feat, n], dim=-1)
 
@@ -165,7 +190,7 @@ class GridField(SurfaceField):
 
     # --------------------------------------------------------------- regularization
     def _rows(self, table: torch.Tensor, res: int, i: torch.Tensor) -> torch.Tensor:
-        """``table[i, 0]`` of a level (R^3, 1), with a sparse gradient when it has one."""
+        """``table[i, 0]`` of a level (rows, 1), with a sparse gradient when it has one."""
         if not self._sparse(res):
             return table[:, 0][i]
         return F.embedding(i, table, sparse=True)[:, 0]
@@ -179,14 +204,17 @@ class GridField(SurfaceField):
         gradient magnitude squared, comparable across levels)."""
         total = self.sdf_levels[0].new_zeros(())
         for level in range(int(self.n_active)):
-            res = self.sdf_resolutions[level]
+            res, shape = self.sdf_resolutions[level], self.sdf_shapes[level]
             table = self.sdf_levels[level]
-            if (res - 1) ** 3 <= n_cells:
-                i = torch.arange(res ** 3, device=table.device).view(res, res, res)[:-1, :-1, :-1].reshape(-1)
+            if math.prod(r - 1 for r in shape) <= n_cells:
+                i = torch.arange(table.shape[0], device=table.device).view(shape)[:-1, :-1, :-1].reshape(-1)
             else:
-                ijk = torch.randint(res - 1, (n_cells, 3), generator=generator, device=table.device)
-                i = (ijk[:, 0] * res + ijk[:, 1]) * res + ijk[:, 2]
+                cells = torch.tensor(shape, device=table.device) - 1          # cells per axis
+                top = int(cells.max())
+                ijk = torch.randint(top, (n_cells, 3), generator=generator, device=table.device) * cells // top
+                i = (ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]
             v = self._rows(table, res, i)
-            d = [self._rows(table, res, i + step) - v for step in (res * res, res, 1)]
-            total = total + sum((di * (res - 1)).square().mean() for di in d)
+            steps = (shape[1] * shape[2], shape[2], 1)
+            total = total + sum(((self._rows(table, res, i + step) - v) * (r - 1)).square().mean()
+                                for step, r in zip(steps, shape))
         return total

@@ -1,7 +1,8 @@
 """Trilinear interpolation in a dense grid, with its analytic spatial gradient.
 
-The grid is a flat table (R^3, C) indexed ``(ix * R + iy) * R + iz`` over node positions
-``u = i / (R - 1)`` of the unit cube. Value and spatial gradient are both linear in the 8
+The grid is a flat table (Rx * Ry * Rz, C) indexed ``(ix * Ry + iy) * Rz + iz`` over node
+positions ``u_a = i_a / (R_a - 1)`` of the unit cube (``res``: R for a cube of R^3 nodes, or the
+nodes per axis (Rx, Ry, Rz)). Value and spatial gradient are both linear in the 8
 corner values, ``val = sum_k w_k T[i_k]`` and ``grad = sum_k dw_k T[i_k]``, so one custom
 autograd function returns both and its backward is a single index-add of
 ``w_k * dL/dval + dw_k . dL/dgrad`` into the table (dense, or sparse over the touched rows): the
@@ -19,30 +20,43 @@ import torch
 
 _BITS = torch.tensor([[dx, dy, dz] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)])   # (8, 3)
 
+Resolution = int | tuple[int, int, int]
 
-def corner_offsets(res: int, device: torch.device) -> torch.Tensor:
+
+def grid_shape(res: Resolution) -> tuple[int, int, int]:
+    """Nodes per axis (Rx, Ry, Rz) of a grid given as R (a cube of R^3 nodes) or as (Rx, Ry, Rz);
+    at least 2 per axis."""
+    shape = (int(res),) * 3 if isinstance(res, (int, np.integer)) else tuple(int(r) for r in res)
+    if len(shape) != 3 or min(shape) < 2:
+        raise ValueError(f"a trilinear grid needs 3 axes of at least 2 nodes, got {res}")
+    return shape
+
+
+def corner_offsets(shape: tuple[int, int, int], device: torch.device) -> torch.Tensor:
     """Flat-index offsets (8,) of the cell corners, ordered (dx, dy, dz) in binary 000..111."""
     d = _BITS.to(device)
-    return (d[:, 0] * res + d[:, 1]) * res + d[:, 2]
+    return (d[:, 0] * shape[1] + d[:, 1]) * shape[2] + d[:, 2]
 
 
-def corner_weights(res: int, u: torch.Tensor, with_grad: bool
+def corner_weights(res: Resolution, u: torch.Tensor, with_grad: bool
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Corner flat indices (N, 8), weights (N, 8) and d weights / d u (N, 8, 3) (or None) of
     the points ``u`` (N, 3) in the unit cube (clamped; zero derivative along a clamped axis)."""
+    shape = grid_shape(res)
     u = u.detach()
-    p = u.clamp(0.0, 1.0) * (res - 1)
-    i0 = p.floor().clamp(max=res - 2)
+    r = torch.tensor(shape, dtype=u.dtype, device=u.device)
+    p = u.clamp(0.0, 1.0) * (r - 1)
+    i0 = torch.minimum(p.floor(), r - 2)
     f = p - i0
     i0 = i0.long()
-    idx = ((i0[:, 0] * res + i0[:, 1]) * res + i0[:, 2])[:, None] + corner_offsets(res, u.device)[None, :]
+    idx = ((i0[:, 0] * shape[1] + i0[:, 1]) * shape[2] + i0[:, 2])[:, None] + corner_offsets(shape, u.device)[None, :]
     bits = _BITS.to(u.device, u.dtype)                                       # (8, 3)
     per_axis = torch.where(bits[None].bool(), f[:, None, :], 1.0 - f[:, None, :])   # (N, 8, 3)
     w = per_axis.prod(-1)
     if not with_grad:
         return idx, w, None
     sign = (2.0 * bits - 1.0)[None]                                          # d per_axis / d f
-    inside = ((u >= 0.0) & (u <= 1.0)).to(u.dtype) * (res - 1)                # (N, 3)
+    inside = ((u >= 0.0) & (u <= 1.0)).to(u.dtype) * (r - 1)                  # (N, 3)
     a0, a1, a2 = per_axis.unbind(-1)
     dw = torch.stack([a1 * a2, a0 * a2, a0 * a1], -1) * sign * inside[:, None, :]
     return idx, w, dw
@@ -50,7 +64,7 @@ def corner_weights(res: int, u: torch.Tensor, with_grad: bool
 
 def _table_grad(rows: torch.Tensor, vals: torch.Tensor, shape: torch.Size, sparse: bool) -> torch.Tensor:
     """Rows (K,) and their gradient rows (K, C) (a row may repeat: its values add up) -> the table
-    gradient ``shape`` (R^3, C): a sparse COO tensor (K entries) or a dense one."""
+    gradient ``shape`` (rows, C): a sparse COO tensor (K entries) or a dense one."""
     if sparse:
         return torch.sparse_coo_tensor(rows[None, :], vals, shape, check_invariants=False)
     return torch.zeros(shape, dtype=vals.dtype, device=vals.device).index_add_(0, rows, vals)
@@ -93,12 +107,12 @@ class _TrilerpNumba(torch.autograd.Function):
     """CPU path of :class:`_Trilerp` through the Numba kernels (same outputs and backward)."""
 
     @staticmethod
-    def forward(ctx, table, res, u, with_grad, sparse):                      # noqa: D102
+    def forward(ctx, table, shape, u, with_grad, sparse):                    # noqa: D102
         from ltcli.fields.trilinear_numba import trilerp_forward
         u = u.detach().to(table.dtype).contiguous()
-        val, grad = trilerp_forward(table.detach().numpy(), res, u.numpy(), with_grad)
+        val, grad = trilerp_forward(table.detach().numpy(), shape, u.numpy(), with_grad)
         ctx.save_for_backward(u)
-        ctx.res, ctx.with_grad, ctx.table_shape, ctx.sparse = res, with_grad, table.shape, sparse
+        ctx.shape, ctx.with_grad, ctx.table_shape, ctx.sparse = shape, with_grad, table.shape, sparse
         return torch.from_numpy(val), (torch.from_numpy(grad) if with_grad else None)
 
     @staticmethod
@@ -111,17 +125,18 @@ class _TrilerpNumba(torch.autograd.Function):
         gv = g_val.contiguous().numpy()
         gg = g_grad.contiguous().numpy() if use_grad else np.zeros((1, 1, 3), dtype=gv.dtype)
         if ctx.sparse:
-            rows, vals = trilerp_backward_rows(row_slot(ctx.table_shape[0]), ctx.res, u.numpy(), gv, gg, use_grad)
+            rows, vals = trilerp_backward_rows(row_slot(ctx.table_shape[0]), ctx.shape, u.numpy(), gv, gg, use_grad)
             d_table = _table_grad(torch.from_numpy(rows), torch.from_numpy(vals), ctx.table_shape, True)
             return d_table, None, None, None, None
         d_table = torch.zeros(ctx.table_shape, dtype=u.dtype)
-        trilerp_backward_dense(d_table.numpy(), ctx.res, u.numpy(), gv, gg, use_grad, numba.get_num_threads())
+        trilerp_backward_dense(d_table.numpy(), ctx.shape, u.numpy(), gv, gg, use_grad, numba.get_num_threads())
         return d_table, None, None, None, None
 
 
-def trilerp(table: torch.Tensor, res: int, u: torch.Tensor, *, with_grad: bool, sparse: bool = False,
+def trilerp(table: torch.Tensor, res: Resolution, u: torch.Tensor, *, with_grad: bool, sparse: bool = False,
             backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Interpolate ``table`` (R^3, C) at ``u`` (N, 3) in the unit cube (clamped).
+    """Interpolate ``table`` (Rx * Ry * Rz, C) at ``u`` (N, 3) in the unit cube (clamped);
+    ``res``: R (a cube) or (Rx, Ry, Rz).
 
     Returns (values (N, C), d values / d u (N, C, 3) or None). Outside the cube the value is the
     clamped one and the gradient along a clamped axis is 0. Differentiable w.r.t. ``table``;
@@ -129,10 +144,13 @@ def trilerp(table: torch.Tensor, res: int, u: torch.Tensor, *, with_grad: bool, 
     ``nn.Embedding(sparse=True)``), for tables too large to update densely every step.
     ``backend``: "numba" (CPU kernels, ~10x faster), "torch" (any device), "auto" (numba for
     contiguous CPU float tables)."""
+    shape = grid_shape(res)
+    if table.shape[0] != shape[0] * shape[1] * shape[2]:
+        raise ValueError(f"a table of {table.shape[0]} rows is no grid of {shape} nodes")
     if backend == "auto":
         backend = "numba" if table.device.type == "cpu" and table.is_contiguous() else "torch"
     if backend == "numba":
-        return _TrilerpNumba.apply(table, int(res), u, bool(with_grad), bool(sparse))
-    idx, w, dw = corner_weights(res, u, with_grad)
+        return _TrilerpNumba.apply(table, shape, u, bool(with_grad), bool(sparse))
+    idx, w, dw = corner_weights(shape, u, with_grad)
     val, grad = _Trilerp.apply(table, idx, w.to(table.dtype), None if dw is None else dw.to(table.dtype), bool(sparse))
     return val, grad
