@@ -38,7 +38,7 @@ demo: setup
 
 # Benchmarks print tables (speed is never asserted in tests). Heavy: over an hour; run it alone.
 # Lego at 200x200 runs the overrides that score best on it (README "Geometry": lego alone on two threads).
-LEGO_OVERRIDES := {"lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true}
+LEGO_OVERRIDES := {"lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true, "field.cubic_cells": true}
 
 bench: setup
 	$(LTRACE) bench ingest

@@ -78,6 +78,25 @@ def test_fit_surface_and_extract_mesh_recover_the_sphere(sphere_ws):
     assert len(one.split(only_watertight=False)) == 1 and 0.5 * mm["faces"] < len(one.faces) <= seen_art.metrics["faces"]
 
 
+def test_a_fit_with_cubic_voxels_loads_back_with_its_level_shapes_and_recovers_the_sphere(sphere_ws):
+    """``field.cubic_cells`` through the stage: the saved model rebuilds levels shaped to the
+    box (not R^3), and its SDF vanishes on the true sphere."""
+    torch.set_num_threads(1)
+    art = fit_surface.run(sphere_ws, {"iters": 150, "batch_rays": 256, "val_every": 0, "test_views": 1,
+                                      "overrides": {**TINY, "field.cubic_cells": True, "field.sdf_resolutions": [12, 48]},
+                                      "progress": False})
+    sdf = load_surface_sdf(art.path)
+    field = sdf.field                                                     # box 1.50 x 1.47 x 1.47
+    assert field.cubic_cells and field.sdf_shapes[-1] == (49, 48, 48)
+    ext = field.aabb[1] - field.aabb[0]
+    edges = ext / (torch.tensor(field.sdf_shapes[-1]) - 1)
+    assert float(edges.max() / edges.min()) < 1.05                        # cubic up to the rounding
+    scale, center = _norm(sphere_ws)
+    c_n, r_n = (0 - center) * scale, scene.RADIUS * scale
+    d = torch.nn.functional.normalize(torch.randn(2000, 3, generator=torch.Generator().manual_seed(0)), dim=-1)
+    assert float(sdf(torch.from_numpy(c_n).float() + r_n * d).abs().mean()) < 0.1 * r_n
+
+
 def test_stage_resume_after_a_pause_matches_an_uninterrupted_run(sphere_ws, tmp_path):
     torch.set_num_threads(1)
     p = {"iters": 8, "batch_rays": 64, "val_every": 0, "test_views": 1, "seed": 3, "overrides": TINY,
