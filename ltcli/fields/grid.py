@@ -209,7 +209,8 @@ class GridField(SurfaceField):
             if math.prod(r - 1 for r in shape) <= n_cells:
                 i = torch.arange(table.shape[0], device=table.device).view(shape)[:-1, :-1, :-1].reshape(-1)
             else:
-                cells = torch.tensor(shape, device=table.device) - 1          # cells per axis
+                # one draw over the longest axis' cells, scaled to each axis' (a cube: the draw itself)
+                cells = torch.tensor(shape, device=table.device) - 1
                 top = int(cells.max())
                 ijk = torch.randint(top, (n_cells, 3), generator=generator, device=table.device) * cells // top
                 i = (ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]
