@@ -786,7 +786,6 @@ def _parse_overrides(items: list[str]) -> dict[str, dict]:
     return out
 
 
-
 def _bench_overrides(command: str, items: list[str], stages: tuple[str, ...]) -> dict[str, dict]:
     """:func:`_parse_overrides` for a bench ``command`` that takes ``--set`` for ``stages`` only."""
     sets = _parse_overrides(items)
@@ -802,6 +801,7 @@ def _set_threads(threads: int) -> None:
 
     torch.set_num_threads(threads)
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+
 
 def _run_relight(ws, relight_stage, probes: Optional[list[str]], extra: dict, force: bool):
     """Relight under ``probes``, default the probes the dataset has relit ground truth for

@@ -110,11 +110,10 @@ def trilerp_backward_rows(slot, shape, u, g_val, g_grad, with_grad):
 
 
 @njit(cache=True)
-def _slab_bounds(shape, u, n_parts):
-    """Split the table's x-slabs (rows ``i * Ry * Rz .. (i + 1) * Ry * Rz``) into ``n_parts`` contiguous
-    ranges holding about equal numbers of the points' corners -> bounds (n_parts + 1,) int64 in
-    slabs: part t owns slabs ``bounds[t] <= i < bounds[t + 1]``."""
-    rx = shape[0]
+def _slab_bounds(rx, u, n_parts):
+    """Split the table's ``rx`` x-slabs (rows ``i * Ry * Rz .. (i + 1) * Ry * Rz``) into ``n_parts``
+    contiguous ranges holding about equal numbers of the points' corners -> bounds (n_parts + 1,)
+    int64 in slabs: part t owns slabs ``bounds[t] <= i < bounds[t + 1]``."""
     counts = np.zeros(rx, np.int64)
     for n in range(u.shape[0]):
         i0, _, _ = _axis(u[n, 0], rx)
@@ -141,7 +140,7 @@ def trilerp_backward_dense(d_table, shape, u, g_val, g_grad, with_grad, n_parts)
     thread): each part walks all points in order and adds only the corners in its slabs, so every
     row still sums its terms in point order and the result does not depend on ``n_parts``."""
     n_pts, c_dim = u.shape[0], g_val.shape[1]
-    bounds = _slab_bounds(shape, u, n_parts)
+    bounds = _slab_bounds(shape[0], u, n_parts)
     for t in prange(n_parts):
         lo, hi = bounds[t], bounds[t + 1]
         for n in range(n_pts):
