@@ -408,6 +408,41 @@ def test_reported_batch_psnr_covers_the_pixels_the_color_loss_covers(tmp_path, m
         assert terms["psnr"] == pytest.approx(expected_db)
 
 
+@pytest.mark.parametrize("masked", [False, True])
+def test_color_norm_l2_descends_to_the_mean_and_l1_to_the_median(masked):
+    """One color fitted by gradient descent to targets: the L2 loss must reach their (weighted)
+    mean, the minimizer of the squared error PSNR scores, and the L1 loss their median; the L2
+    gradient is proportional to each error, with the L1's mean magnitude (color_error_loss)."""
+    from ltcli.neus.trainer import color_error_loss
+
+    gen = torch.Generator().manual_seed(3)
+    target = torch.rand(301, 3, generator=gen, dtype=torch.float64).square()     # skewed: mean != median
+    weight = (torch.arange(301) % 2 == 0).double() if masked else None            # odd counts: one median
+    kept = target if weight is None else target[weight > 0]
+    want = {"l2": kept.mean(0), "l1": kept.median(0).values}
+    for norm in ("l1", "l2"):
+        c = torch.full((3,), 0.5, dtype=torch.float64, requires_grad=True)
+        opt = torch.optim.Adam([c], lr=1e-2)
+        for i in range(3000):
+            for g in opt.param_groups:
+                g["lr"] = 1e-2 * 0.998 ** i
+            opt.zero_grad()
+            color_error_loss((c - target).abs(), weight, norm).backward()
+            opt.step()
+        assert torch.allclose(c.detach(), want[norm], atol=2e-3), norm
+    assert (want["l2"] - want["l1"]).abs().min() > 0.02                        # the two truths differ
+    err = (torch.rand(50, 3, generator=gen, dtype=torch.float64) * 0.1).requires_grad_()
+    color_error_loss(err, None, "l2").backward()
+    assert torch.allclose(err.grad / err.detach(), err.grad[0, 0] / err[0, 0].detach())
+    assert float(err.grad.abs().mean()) == pytest.approx(1.0 / err.numel())
+
+
+def test_an_unknown_color_norm_is_a_one_line_error(tmp_path):
+    with pytest.raises(LtraceError, match="color_norm must be"):
+        Trainer(_tiny_cfg(1, color_norm="l3"), RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path,
+                progress=False)
+
+
 @pytest.mark.parametrize("val_every, vals, levels", [
     (0, [20.0, 19.99], 2),                 # worse at the second check: the 24^3 level stays off
     (0, [20.0, 20.01], 3),                 # any gain over min_delta_db (0) lets it in

@@ -39,6 +39,7 @@ class TrainConfig:
     normal_smooth_radius: float = 0.01        # ... offset std of its point pairs (world units)
     color_loss_on: str = "all"                # "all" pixels (composited on the background) | "mask"
     loss_space: str = "linear"                # color loss on "linear" radiance or "srgb"-encoded (as scored)
+    color_norm: str = "l1"                    # color loss: "l1" | "l2" (squared, as PSNR scores; color_error_loss)
     occ_every: int = 16                       # occupancy grid (render.occupancy_res > 0): refresh period
     occ_warmup: float = 0.1                   # ... SDF-based culling from this fraction of iters (hull only before)
     seed: int = 0

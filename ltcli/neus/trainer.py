@@ -48,6 +48,24 @@ class TrainResult:
     cpu_s: float            # process CPU seconds (all threads): robust to other load on the machine
 
 
+def color_error_loss(err: torch.Tensor, weight: torch.Tensor | None, norm: str) -> torch.Tensor:
+    """The color loss of the absolute errors ``err`` (R, 3) of R rays, averaged over the rays with
+    the weights ``weight`` (R,) (e.g. the mask; every ray alike when None).
+
+    ``"l1"``: the mean error. ``"l2"``: the mean squared error (what PSNR scores) divided by twice
+    the mean error, detached. The division makes its gradient with respect to each error, which is
+    proportional to that error, average to the L1's constant one, so the regularizers' weights keep
+    their balance against the color term; its value is about half the mean error."""
+    if weight is None:
+        l1 = err.mean()
+        sq = err.square().mean() if norm == "l2" else None
+    else:
+        den = 3.0 * weight.sum() + 1e-5
+        l1 = (err * weight[:, None]).sum() / den
+        sq = (err.square() * weight[:, None]).sum() / den if norm == "l2" else None
+    return l1 if sq is None else sq / (2.0 * l1.detach().clamp_min(1e-8))
+
+
 def _atomic_torch_save(obj: dict, path: Path) -> None:
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     torch.save(obj, tmp)
@@ -69,6 +87,8 @@ class Trainer:
             raise LtraceError(f"color_loss_on must be 'all' or 'mask', got '{cfg.color_loss_on}'")
         if cfg.loss_space not in ("linear", "srgb"):
             raise LtraceError(f"loss_space must be 'linear' or 'srgb', got '{cfg.loss_space}'")
+        if cfg.color_norm not in ("l1", "l2"):
+            raise LtraceError(f"color_norm must be 'l1' or 'l2', got '{cfg.color_norm}'")
         self.cfg = cfg
         self.device = torch.device(device)
         self.train_rays = RayBank(*(t.to(self.device) for t in (train.origins, train.dirs, train.rgb, train.alpha)))
@@ -183,10 +203,7 @@ class Trainer:
             err = (linear_to_srgb_t(out["color"].clamp(0.0, 1.0)) - linear_to_srgb_t(rgb.clamp(0.0, 1.0))).abs()
         else:
             err = (out["color"] - rgb).abs()
-        if cfg.color_loss_on == "mask":
-            color_loss = (err * alpha[:, None]).sum() / (3.0 * alpha.sum() + 1e-5)
-        else:
-            color_loss = err.mean()
+        color_loss = color_error_loss(err, alpha if cfg.color_loss_on == "mask" else None, cfg.color_norm)
         eik = out["eikonal"]
         if cfg.eikonal_random_points > 0:
             lo, hi = torch.tensor(cfg.field.aabb, device=self.device, dtype=torch.float32)
