@@ -162,6 +162,8 @@ def fit_surface_cmd(
     batch_rays: Optional[int] = typer.Option(None, "--batch-rays", min=1, help="Rays per step (default: the preset's)."),
     val_every: Optional[int] = typer.Option(None, "--val-every", min=0, help="Validation render every N steps (0: off)."),
     test_views: int = typer.Option(8, "--test-views", min=0, help="Test views rendered and scored at the end."),
+    test_curve: bool = typer.Option(False, "--test-curve", help="Also score the test views on the model saved at "
+                                    "each validation (test_curve.json: test PSNR/SSIM by fit time)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the initialization and of every random draw."),
     device: str = typer.Option("auto", "--device", help="auto, cpu or cuda[:N]."),
     from_: Optional[str] = typer.Option(None, "--from", help="Dataset version to fit, e.g. dataset/v002 (default: newest current)."),
@@ -173,7 +175,8 @@ def fit_surface_cmd(
 
     ws = resolve_target(target, workspace)
     art = fit_surface.run(ws, {"preset": preset, "iters": iters, "batch_rays": batch_rays, "val_every": val_every,
-                               "test_views": test_views, "seed": seed, "device": device, "from": from_,
+                               "test_views": test_views, "test_curve": test_curve, "seed": seed, "device": device,
+                               "from": from_,
                                "resume": resume, "force": force})
     m = art.metrics
     psnr = "n/a" if m["test_psnr"] is None else f"{m['test_psnr']:.2f} dB"
@@ -198,7 +201,8 @@ def bench_fit_surface_cmd(
                                                   "'fit-surface.overrides={\"render.deferred_shading\": true}'."),
     workspace: Optional[Path] = WorkspaceOpt,
 ) -> None:
-    """Fit a surface on a real scene: validation PSNR vs wall time, then test PSNR/SSIM (8 views)."""
+    """Fit a surface on a real scene: validation PSNR (one view) and test PSNR/SSIM (8 views) by fit
+    wall time; the test views are scored after the fit, on the model saved at each validation."""
     import json
     import os
     import tempfile
@@ -223,17 +227,21 @@ def bench_fit_surface_cmd(
         ws = Workspace(workspace if workspace is not None else Path(tmp))
         ingest.run(ws, {"path": str(src), "downscale": downscale})
         art = fit_surface.run(ws, {"preset": preset, "iters": iters, "batch_rays": batch_rays,
-                                   "val_every": val_every, "test_views": 8, **sets["fit-surface"]})
+                                   "val_every": val_every, "test_views": 8, "test_curve": True,
+                                   **sets["fit-surface"]})
         history = json.loads((art.path / "history.json").read_text())
         m = art.metrics
     table = Table(title=f"ltrace bench fit-surface: {scene} /{downscale}, preset {preset}, "
                         f"{torch.get_num_threads()} threads" + "".join(f", {k}={json.dumps(v)}"
                                                                        for k, v in sets["fit-surface"].items()))
-    for col in ("step", "wall min", "CPU min", "val PSNR dB"):
+    for col in ("step", "wall min", "CPU min", "val PSNR dB", f"test PSNR dB ({m['test_views']} views)", "test SSIM"):
         table.add_column(col, justify="right")
+    tests = {c["step"]: c for c in m.get("test_curve", [])}
     for h in history:
         if "val_psnr" in h:
-            table.add_row(str(h["step"]), f"{h['wall_s'] / 60:.1f}", f"{h['cpu_s'] / 60:.1f}", f"{h['val_psnr']:.2f}")
+            t = tests.get(h["step"])
+            scores = ["n/a", "n/a"] if t is None or t["test_psnr"] is None else [f"{t['test_psnr']:.2f}", f"{t['test_ssim']:.4f}"]
+            table.add_row(str(h["step"]), f"{h['wall_s'] / 60:.1f}", f"{h['cpu_s'] / 60:.1f}", f"{h['val_psnr']:.2f}", *scores)
     Console().print(table)
     typer.echo(f"test ({m['test_views']} views): PSNR {m['test_psnr']:.2f} dB, SSIM {m['test_ssim']:.4f}; "
                f"{m['iters']} steps in {m['wall_s'] / 60:.1f} min wall, {m['cpu_s'] / 60:.1f} min CPU "

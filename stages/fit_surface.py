@@ -2,7 +2,8 @@
 
 Payload: ``model.pt`` (field for downstream stages, ``ltcli.sdf.neural``), ``checkpoint.pt``
 (full training state), ``config.json``, ``history.json``, ``curve.png``, ``val/step_*.png``
-(RGB | target | sphere-traced normals | depth), ``test/<view>.exr`` + ``.png`` renders.
+(RGB | target | sphere-traced normals | depth), ``test/<view>.exr`` + ``.png`` renders; with
+``test_curve`` also ``test_curve.json``: the test scores of the model at each validation, by fit time.
 
 Resume: training state lives in ``<workspace>/surface/.resume/<key>/`` (outside the atomic
 temp folder, which a killed run loses) and is checkpointed every ``ckpt_every`` steps;
@@ -26,13 +27,13 @@ from ltcli.io.images import write_png
 from ltcli.metrics.image import image_metrics
 from ltcli.neus.bounds import hull_occupancy_prior, hull_signed_distance, visual_hull_aabb
 from ltcli.neus.config import PRESETS, TrainConfig, preset
-from ltcli.neus.trainer import CHECKPOINT, Trainer
+from ltcli.neus.trainer import CHECKPOINT, SNAPSHOTS, Trainer
 from ltcli.neus.views import RayBank, ViewRays, render_view
 from ltcli.sdf.neural import MODEL_FILE, measure_lipschitz, save_surface_model
 from ltcli.workspace import Artifact, Workspace, digest
 
 DEFAULTS = {"preset": "fast", "iters": None, "batch_rays": None, "seed": 0, "val_every": None,
-            "test_views": 8, "device": "auto", "overrides": {}}
+            "test_views": 8, "test_curve": False, "device": "auto", "overrides": {}}
 
 
 def _params(params: dict) -> dict:
@@ -128,21 +129,45 @@ def _resume_dir(ws: Workspace, p: dict, dataset: Artifact) -> Path:
     return ws.root / "surface" / ".resume" / digest([p, dataset.digest, _sources(p)])
 
 
-def _evaluate(trainer: Trainer, views: list[ViewRays], out: Path, masked: bool) -> dict:
-    """Render test views at full size, write EXR + PNG, return mean PSNR/SSIM (sRGB)."""
-    (out / "test").mkdir(parents=True, exist_ok=True)
+def _test_metrics(trainer: Trainer, views: list[ViewRays], masked: bool, out: Path | None) -> list[dict]:
+    """PSNR/SSIM (sRGB) of each test view rendered at full size; with ``out`` also its EXR + PNG
+    render under ``out/test``."""
     per = []
     for v in views:
         r = render_view(trainer.model, v, trainer.background, trainer.cfg.render, hits=False)
-        exr.write_rgb_exr(out / "test" / f"{v.name}.exr", r["color"].astype(np.float32))
-        write_png(out / "test" / f"{v.name}.png", r["color"])
-        m = image_metrics(r["color"], v.rgb.numpy(), v.alpha.numpy() if masked else None)
-        per.append({"view": v.name, **m})
+        if out is not None:
+            exr.write_rgb_exr(out / "test" / f"{v.name}.exr", r["color"].astype(np.float32))
+            write_png(out / "test" / f"{v.name}.png", r["color"])
+        per.append({"view": v.name, **image_metrics(r["color"], v.rgb.numpy(), v.alpha.numpy() if masked else None)})
+    return per
+
+
+def _mean_scores(per: list[dict]) -> dict:
     if not per:
         return {"test_psnr": None, "test_ssim": None, "test_views": 0}
-    (out / "test" / "metrics.json").write_text(json.dumps(per, indent=1))
     return {"test_psnr": float(np.mean([m["psnr"] for m in per])),
             "test_ssim": float(np.mean([m["ssim"] for m in per])), "test_views": len(per)}
+
+
+def _evaluate(trainer: Trainer, views: list[ViewRays], out: Path, masked: bool) -> dict:
+    """Render test views at full size, write EXR + PNG, return mean PSNR/SSIM (sRGB)."""
+    (out / "test").mkdir(parents=True, exist_ok=True)
+    per = _test_metrics(trainer, views, masked, out)
+    if per:
+        (out / "test" / "metrics.json").write_text(json.dumps(per, indent=1))
+    return _mean_scores(per)
+
+
+def _test_curve(trainer: Trainer, views: list[ViewRays], masked: bool, snapshots: Path) -> list[dict]:
+    """Mean test PSNR/SSIM of each model state saved at a validation (``Trainer(snapshots=True)``),
+    with its step and fit times, in step order. Loads each state into ``trainer.model``."""
+    curve = []
+    for f in sorted(snapshots.glob("step_*.pt")):
+        snap = torch.load(f, map_location=trainer.device, weights_only=False)
+        trainer.model.load_state_dict(snap["model"])
+        curve.append({"step": int(snap["step"]), "wall_s": float(snap["wall_s"]), "cpu_s": float(snap["cpu_s"]),
+                      **_mean_scores(_test_metrics(trainer, views, masked, None))})
+    return curve
 
 
 def run(ws: Workspace, params: dict) -> Artifact:
@@ -178,7 +203,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
             prior = torch.from_numpy(hull_occupancy_prior([v.camera for v in train_v], [v.alpha.numpy() for v in train],
                                                           cfg.field.aabb, cfg.render.occupancy_res))
         trainer = Trainer(cfg, RayBank.from_views(train), val, torch.from_numpy(bg), state_dir,
-                          device=device, progress=progress, occupancy_prior=prior)
+                          device=device, progress=progress, occupancy_prior=prior,
+                          snapshots=bool(p["test_curve"]) and bool(test_v))
         hull = _set_hull_prior(trainer, [v.camera for v in train_v], train)
         if resume and (state_dir / CHECKPOINT).exists():
             trainer.load_checkpoint(state_dir / CHECKPOINT)
@@ -211,6 +237,11 @@ def run(ws: Workspace, params: dict) -> Artifact:
                             "aabb": [list(cfg.field.aabb[0]), list(cfg.field.aabb[1])],
                             "train_rays": len(trainer.train_rays), "device": str(device),
                             "s_per_iter": result.wall_s / max(result.step, 1)})
+        if trainer.snapshots:                  # last: it loads the earlier states into the model
+            with run.timer("test_curve"):
+                curve = _test_curve(trainer, test, cfg.color_loss_on == "mask", state_dir / SNAPSHOTS)
+            (out / "test_curve.json").write_text(json.dumps(curve, indent=1))
+            run.metrics["test_curve"] = curve
     shutil.rmtree(state_dir, ignore_errors=True)
     assert run.artifact is not None
     return run.artifact

@@ -113,6 +113,36 @@ def test_stage_resume_after_a_pause_matches_an_uninterrupted_run(sphere_ws, tmp_
     assert resumed.metrics["iters"] == fresh.metrics["iters"] == 8
 
 
+def test_the_test_curve_scores_the_model_saved_at_each_validation(sphere_ws):
+    """``test_curve``: each validation saves the model's exact state (the paused run's checkpoint
+    at that step), and after the fit the test views are scored on each saved state; the last is
+    the final model, so its score is the stage's test score."""
+    torch.set_num_threads(1)
+    p = {"iters": 40, "batch_rays": 128, "val_every": 20, "test_views": 2, "seed": 4, "test_curve": True,
+         "overrides": TINY, "progress": False}
+    with pytest.raises(LtraceError, match="paused after step 20 of 40"):
+        fit_surface.run(sphere_ws, {**p, "stop_after": 20})
+    snap = [f for f in (sphere_ws.root / "surface" / ".resume").glob("*/snapshots/step_000020.pt")]
+    assert len(snap) == 1
+    saved = torch.load(snap[0], weights_only=False)
+    paused = torch.load(snap[0].parent.parent / "checkpoint.pt", weights_only=False)
+    assert saved["step"] == paused["step"] == 20 and saved["wall_s"] <= paused["wall_s"]
+    assert saved["model"].keys() == paused["model"].keys()
+    assert all(torch.equal(saved["model"][k], paused["model"][k]) for k in saved["model"])
+    art = fit_surface.run(sphere_ws, {**p, "resume": True})
+    curve = art.metrics["test_curve"]
+    history = json.loads((art.path / "history.json").read_text())
+    assert [c["step"] for c in curve] == [h["step"] for h in history if "val_psnr" in h] == [12, 20, 40]
+    assert [c["wall_s"] for c in curve] == sorted({c["wall_s"] for c in curve})     # 12: the growth gate's check
+    assert all(c["test_views"] == 2 for c in curve)
+    assert curve[-1]["test_psnr"] == art.metrics["test_psnr"] and curve[-1]["test_ssim"] == art.metrics["test_ssim"]
+    assert len({c["test_psnr"] for c in curve}) == 3
+    assert json.loads((art.path / "test_curve.json").read_text()) == curve
+    assert not snap[0].parent.exists()                              # the states go with the resume folder
+    plain = fit_surface.run(sphere_ws, {**p, "test_curve": False})
+    assert "test_curve" not in plain.metrics and not (plain.path / "test_curve.json").exists()
+
+
 def test_paper_preset_runs_end_to_end_on_a_tiny_scene(sphere_ws):
     torch.set_num_threads(2)
     art = fit_surface.run(sphere_ws, {"preset": "paper", "iters": 2, "batch_rays": 16, "val_every": 0,

@@ -34,6 +34,7 @@ from ltcli.neus.schedule import cos_anneal_ratio, lr_factor
 from ltcli.neus.views import RayBank, ViewRays, render_view
 
 CHECKPOINT = "checkpoint.pt"
+SNAPSHOTS = "snapshots"          # model states at the validations (Trainer(snapshots=True))
 
 
 @dataclass
@@ -78,9 +79,12 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, train: RayBank, val_views: list[ViewRays], background: torch.Tensor,
                  out_dir: Path, *, device: torch.device | str = "cpu", progress: bool = True,
-                 occupancy_prior: torch.Tensor | None = None) -> None:
+                 occupancy_prior: torch.Tensor | None = None, snapshots: bool = False) -> None:
         """``occupancy_prior``: (R^3,) bool cells that may hold surface (e.g. the visual hull) of
-        the occupancy grid, R = ``cfg.render.occupancy_res`` (all cells when None)."""
+        the occupancy grid, R = ``cfg.render.occupancy_res`` (all cells when None). ``snapshots``:
+        at every validation also save the model's state, with the step and the times, to
+        ``out_dir/snapshots/step_<step>.pt`` (:data:`SNAPSHOTS`), to score test views by time
+        after the fit."""
         if len(train) == 0:
             raise LtraceError("no training rays (the dataset has no train views?)")
         if cfg.color_loss_on not in ("all", "mask"):
@@ -96,6 +100,7 @@ class Trainer:
         self.background = background.to(self.device, torch.float32)
         self.out_dir = Path(out_dir)
         self.progress = progress
+        self.snapshots = snapshots
         torch.manual_seed(cfg.seed)
         field = build_field(cfg.field)
         occ = (OccupancyGrid(torch.tensor(cfg.field.aabb), cfg.render.occupancy_res, occupancy_prior)
@@ -254,6 +259,10 @@ class Trainer:
         """Validate, log it in the history and the early-stop counter, redraw the curve."""
         v = self.validate()
         self.history.append({"step": self.step, "val_psnr": v, "wall_s": self.wall_s, "cpu_s": self.cpu_s})
+        if self.snapshots:
+            (self.out_dir / SNAPSHOTS).mkdir(parents=True, exist_ok=True)
+            _atomic_torch_save({"model": self.model.state_dict(), "step": self.step, "wall_s": self.wall_s,
+                                "cpu_s": self.cpu_s}, self.out_dir / SNAPSHOTS / f"step_{self.step:06d}.pt")
         self._after_validation(v)
         save_curve_png(self.out_dir / "curve.png", self.history)
         return v
