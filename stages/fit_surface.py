@@ -48,6 +48,8 @@ def _params(params: dict) -> dict:
             raise LtraceError(f"--{k.replace('_', '-')} must be positive, got {p[k]}")
     if int(p["test_views"]) < 0:
         raise LtraceError(f"test_views must be >= 0, got {p['test_views']}")
+    if not isinstance(p["test_curve"], bool):
+        raise LtraceError(f"test_curve must be true or false, got {p['test_curve']!r}")
     return p
 
 

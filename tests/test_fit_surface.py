@@ -122,7 +122,7 @@ def test_the_test_curve_scores_the_model_saved_at_each_validation(sphere_ws):
          "overrides": TINY, "progress": False}
     with pytest.raises(LtraceError, match="paused after step 20 of 40"):
         fit_surface.run(sphere_ws, {**p, "stop_after": 20})
-    snap = [f for f in (sphere_ws.root / "surface" / ".resume").glob("*/snapshots/step_000020.pt")]
+    snap = list((sphere_ws.root / "surface" / ".resume").glob("*/snapshots/step_000020.pt"))
     assert len(snap) == 1
     saved = torch.load(snap[0], weights_only=False)
     paused = torch.load(snap[0].parent.parent / "checkpoint.pt", weights_only=False)
@@ -132,13 +132,16 @@ def test_the_test_curve_scores_the_model_saved_at_each_validation(sphere_ws):
     art = fit_surface.run(sphere_ws, {**p, "resume": True})
     curve = art.metrics["test_curve"]
     history = json.loads((art.path / "history.json").read_text())
+    # step 12: the growth gate's check before the 24^3 level
     assert [c["step"] for c in curve] == [h["step"] for h in history if "val_psnr" in h] == [12, 20, 40]
-    assert [c["wall_s"] for c in curve] == sorted({c["wall_s"] for c in curve})     # 12: the growth gate's check
+    assert [c["wall_s"] for c in curve] == sorted({c["wall_s"] for c in curve})     # strictly increasing
     assert all(c["test_views"] == 2 for c in curve)
     assert curve[-1]["test_psnr"] == art.metrics["test_psnr"] and curve[-1]["test_ssim"] == art.metrics["test_ssim"]
     assert len({c["test_psnr"] for c in curve}) == 3
     assert json.loads((art.path / "test_curve.json").read_text()) == curve
     assert not snap[0].parent.exists()                              # the states go with the resume folder
+    with pytest.raises(LtraceError, match="test_curve must be true or false"):
+        fit_surface.run(sphere_ws, {**p, "test_curve": "yes"})
     plain = fit_surface.run(sphere_ws, {**p, "test_curve": False})
     assert "test_curve" not in plain.metrics and not (plain.path / "test_curve.json").exists()
 
