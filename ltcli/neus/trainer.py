@@ -58,13 +58,12 @@ def color_error_loss(err: torch.Tensor, weight: torch.Tensor | None, norm: str) 
     proportional to that error, average to the L1's constant one, so the regularizers' weights keep
     their balance against the color term; its value is about half the mean error."""
     if weight is None:
-        l1 = err.mean()
-        sq = err.square().mean() if norm == "l2" else None
+        mean = torch.mean
     else:
         den = 3.0 * weight.sum() + 1e-5
-        l1 = (err * weight[:, None]).sum() / den
-        sq = (err.square() * weight[:, None]).sum() / den if norm == "l2" else None
-    return l1 if sq is None else sq / (2.0 * l1.detach().clamp_min(1e-8))
+        mean = lambda t: (t * weight[:, None]).sum() / den                      # noqa: E731
+    l1 = mean(err)
+    return l1 if norm == "l1" else mean(err.square()) / (2.0 * l1.detach().clamp_min(1e-8))
 
 
 def _atomic_torch_save(obj: dict, path: Path) -> None:
