@@ -65,6 +65,16 @@ def test_schedule_is_the_paper_schedule_scaled_to_the_iteration_count():
     assert cos_anneal_ratio(99, 100, 0.5) == 1.0 and cos_anneal_ratio(3, 100, 0.0) == 1.0
 
 
+def test_exponential_decay_loses_the_same_fraction_of_the_rate_per_step():
+    total, warm, final = 1100, 100, 1e-3                                  # warmup_frac 1/11: 100 steps
+    f = [lr_factor(s, total, 1 / 11, final, "exp") for s in range(total + 1)]
+    assert f[50] == pytest.approx(0.5) and f[100] == pytest.approx(1.0)  # the same warm-up
+    assert f[600] == pytest.approx(math.sqrt(final)) and f[total] == pytest.approx(final)
+    ratios = [b / a for a, b in zip(f[warm:], f[warm + 1:])]
+    assert ratios == pytest.approx([final ** (1 / 1000)] * 1000)         # log-linear
+    assert lr_factor(600, total, 1 / 11, final) == pytest.approx((1 + final) / 2)  # cosine: halfway
+
+
 def test_near_far_contains_the_sphere_chord():
     o, d = _rays()
     near, far = near_far_sphere(o, d, 1.0)
@@ -437,9 +447,10 @@ def test_color_norm_l2_descends_to_the_mean_and_l1_to_the_median(masked):
     assert float(err.grad.abs().mean()) == pytest.approx(1.0 / err.numel())
 
 
-def test_an_unknown_color_norm_is_a_one_line_error(tmp_path):
-    with pytest.raises(LtraceError, match="color_norm must be"):
-        Trainer(_tiny_cfg(1, color_norm="l3"), RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path,
+@pytest.mark.parametrize("key, value", [("color_norm", "l3"), ("lr_decay", "linear")])
+def test_an_unknown_loss_norm_or_decay_is_a_one_line_error(tmp_path, key, value):
+    with pytest.raises(LtraceError, match=f"{key} must be"):
+        Trainer(_tiny_cfg(1, **{key: value}), RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path,
                 progress=False)
 
 

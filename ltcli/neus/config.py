@@ -17,7 +17,7 @@ PRESETS = ("fast", "paper")
 class TrainConfig:
     """Everything that determines a training run (with the seed and the data, bit for bit on CPU).
 
-    Learning rates are peaks of the schedule (warm-up, then cosine decay to ``final_lr_ratio``);
+    Learning rates are peaks of the schedule (warm-up, then ``lr_decay`` to ``final_lr_ratio``);
     ``lr_sdf`` to dense SDF grids (per unit voxel size: the slope change per step), ``lr_grid``
     to feature grids, ``lr`` to everything else."""
 
@@ -29,6 +29,7 @@ class TrainConfig:
     lr_sdf: float = 0.1
     warmup_frac: float = PAPER_WARMUP_FRAC
     final_lr_ratio: float = PAPER_FINAL_RATIO
+    lr_decay: str = "cosine"                  # "cosine" (the paper) | "exp" (schedule.lr_factor)
     anneal_frac: float = 50.0 / 300.0          # NeuS: cos anneal over the first 50k of 300k
     init_variance: float = 0.3                # s = exp(10 * variance) at the start (NeuS: 0.3 -> s = 20)
     eikonal_weight: float = 0.1

@@ -2,6 +2,7 @@
 
 The paper (supplementary §3.2): linear warm-up from 0 over the first 5k of 150k iterations,
 then cosine decay to 1/10 of the peak (5e-4 -> 5e-5). ``warmup_frac = 5000 / 150000``.
+An exponential decay (log-linear, as dense-grid systems like DVGO decay) is the alternative.
 """
 
 from __future__ import annotations
@@ -10,18 +11,22 @@ import math
 
 PAPER_WARMUP_FRAC = 5000.0 / 150000.0
 PAPER_FINAL_RATIO = 5e-5 / 5e-4
+LR_DECAYS = ("cosine", "exp")
 
 
 def lr_factor(step: int, total: int, warmup_frac: float = PAPER_WARMUP_FRAC,
-              final_ratio: float = PAPER_FINAL_RATIO) -> float:
+              final_ratio: float = PAPER_FINAL_RATIO, decay: str = "cosine") -> float:
     """Multiplier of the peak learning rate at ``step`` (0-based) of ``total``.
 
-    ``step / warmup`` during warm-up (``warmup = round(total * warmup_frac)``), then
-    ``final + (1 - final) * (1 + cos(pi * p)) / 2`` with p the progress through the rest."""
+    ``step / warmup`` during warm-up (``warmup = round(total * warmup_frac)``), then, with p the
+    progress through the rest, ``final + (1 - final) * (1 + cos(pi * p)) / 2`` (``decay``
+    "cosine") or ``final ** p`` ("exp": the same fraction of the rate lost per step)."""
     warmup = int(round(total * warmup_frac))
     if step < warmup:
         return step / warmup
     p = min(1.0, (step - warmup) / max(total - warmup, 1))
+    if decay == "exp":
+        return final_ratio ** p
     return final_ratio + (1.0 - final_ratio) * 0.5 * (1.0 + math.cos(math.pi * p))
 
 

@@ -30,7 +30,7 @@ from ltcli.neus.renderer import render_rays
 from ltcli.neus.sampling import near_far_box
 from ltcli.metrics.image import psnr
 from ltcli.neus.report import save_curve_png, save_validation_png
-from ltcli.neus.schedule import cos_anneal_ratio, lr_factor
+from ltcli.neus.schedule import LR_DECAYS, cos_anneal_ratio, lr_factor
 from ltcli.neus.views import RayBank, ViewRays, render_view
 
 CHECKPOINT = "checkpoint.pt"
@@ -92,6 +92,8 @@ class Trainer:
             raise LtraceError(f"loss_space must be 'linear' or 'srgb', got '{cfg.loss_space}'")
         if cfg.color_norm not in ("l1", "l2"):
             raise LtraceError(f"color_norm must be 'l1' or 'l2', got '{cfg.color_norm}'")
+        if cfg.lr_decay not in LR_DECAYS:
+            raise LtraceError(f"lr_decay must be one of {', '.join(LR_DECAYS)}, got '{cfg.lr_decay}'")
         self.cfg = cfg
         self.device = torch.device(device)
         self.train_rays = RayBank(*(t.to(self.device) for t in (train.origins, train.dirs, train.rgb, train.alpha)))
@@ -187,7 +189,7 @@ class Trainer:
         """One optimization step on a random batch; returns loss terms and batch PSNR."""
         cfg, rays = self.cfg, self.train_rays
         self.model.field.set_progress(self.step, cfg.iters)
-        factor = lr_factor(self.step, cfg.iters, cfg.warmup_frac, cfg.final_lr_ratio)
+        factor = lr_factor(self.step, cfg.iters, cfg.warmup_frac, cfg.final_lr_ratio, cfg.lr_decay)
         for o in self.optims:
             for g in o.param_groups:
                 g["lr"] = g["base_lr"] * factor
