@@ -38,7 +38,7 @@ demo: setup
 
 # Benchmarks print tables (speed is never asserted in tests). Heavy: over an hour; run it alone.
 # Lego at 200x200 runs the overrides that score best on it (README "Geometry": lego alone on two threads).
-LEGO_OVERRIDES := {"lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true, "field.cubic_cells": true}
+LEGO_OVERRIDES := {"lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true, "field.cubic_cells": true, "eikonal_weight": 0.03}
 
 bench: setup
 	$(LTRACE) bench ingest
@@ -46,7 +46,7 @@ bench: setup
 	$(LTRACE) bench visibility
 	$(LTRACE) bench relight --probe $(PROBES)/city.exr
 	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 4 --iters 2000
-	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 2 --iters 13000 --val-every 2600 \
+	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 2 --iters 14000 --val-every 2800 \
 	  --set 'fit-surface.overrides=$(LEGO_OVERRIDES)'
 	$(LTRACE) bench geometry --json runs/bench/geometry.json
 
