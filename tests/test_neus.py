@@ -73,6 +73,8 @@ def test_exponential_decay_loses_the_same_fraction_of_the_rate_per_step():
     ratios = [b / a for a, b in zip(f[warm:], f[warm + 1:])]
     assert ratios == pytest.approx([final ** (1 / 1000)] * 1000)         # log-linear
     assert lr_factor(600, total, 1 / 11, final) == pytest.approx((1 + final) / 2)  # cosine: halfway
+    with pytest.raises(ValueError, match="unknown decay"):
+        lr_factor(600, total, 1 / 11, final, "linear")
 
 
 def test_near_far_contains_the_sphere_chord():

@@ -27,6 +27,8 @@ def lr_factor(step: int, total: int, warmup_frac: float = PAPER_WARMUP_FRAC,
     p = min(1.0, (step - warmup) / max(total - warmup, 1))
     if decay == "exp":
         return final_ratio ** p
+    if decay != "cosine":
+        raise ValueError(f"unknown decay '{decay}' (choose from {', '.join(LR_DECAYS)})")
     return final_ratio + (1.0 - final_ratio) * 0.5 * (1.0 + math.cos(math.pi * p))
 
 
