@@ -21,14 +21,14 @@ def lr_factor(step: int, total: int, warmup_frac: float = PAPER_WARMUP_FRAC,
     ``step / warmup`` during warm-up (``warmup = round(total * warmup_frac)``), then, with p the
     progress through the rest, ``final + (1 - final) * (1 + cos(pi * p)) / 2`` (``decay``
     "cosine") or ``final ** p`` ("exp": the same fraction of the rate lost per step)."""
+    if decay not in LR_DECAYS:
+        raise ValueError(f"unknown decay '{decay}' (choose from {', '.join(LR_DECAYS)})")
     warmup = int(round(total * warmup_frac))
     if step < warmup:
         return step / warmup
     p = min(1.0, (step - warmup) / max(total - warmup, 1))
     if decay == "exp":
         return final_ratio ** p
-    if decay != "cosine":
-        raise ValueError(f"unknown decay '{decay}' (choose from {', '.join(LR_DECAYS)})")
     return final_ratio + (1.0 - final_ratio) * 0.5 * (1.0 + math.cos(math.pi * p))
 
 
