@@ -1,11 +1,11 @@
-"""RowAdam: the lazy Adam of sparse table gradients, against torch's Adam."""
+"""RowAdam: the lazy Adam of sparse table gradients, against torch's Adam; the moment guard."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from ltcli.neus.optim import RowAdam
+from ltcli.neus.optim import MOMENT_GUARD_EVERY, RowAdam, zero_vanishing_moments
 
 
 def _sparse(rows: list[int], vals: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:
@@ -58,3 +58,35 @@ def test_row_adam_rejects_dense_gradients():
     p.grad = torch.ones(3, 2)
     with pytest.raises(ValueError, match="sparse"):
         RowAdam([p]).step()
+
+
+def _subnormals(opt: torch.optim.Optimizer) -> int:
+    tiny = torch.finfo(torch.float32).tiny
+    return sum(int(((t != 0) & (t.abs() < tiny)).sum()) for st in opt.state.values()
+               for t in (st["exp_avg"], st["exp_avg_sq"]))
+
+
+def test_zeroing_vanishing_moments_keeps_adam_out_of_subnormals_and_on_its_trajectory():
+    """A table whose rows 10.. get a gradient only at the first step (as grid rows no ray touches
+    any more): plain fused Adam's first moments decay (x 0.9 per step) into the subnormal range
+    within 900 steps; with the guard every MOMENT_GUARD_EVERY steps no moment is ever subnormal,
+    and the parameters end where plain Adam puts them (the zeroed values move nothing)."""
+    g = torch.Generator().manual_seed(4)
+    start = torch.randn(200, 8, generator=g)
+    grads = [torch.randn(200, 8, generator=g) * 1e-3] + [
+        torch.cat([torch.randn(10, 8, generator=g) * 1e-3, torch.zeros(190, 8)]) for _ in range(900)]
+    params, seen = [], []
+    for guard in (False, True):
+        p = torch.nn.Parameter(start.clone())
+        opt = torch.optim.Adam([p], lr=0.01, betas=(0.9, 0.99), eps=1e-15, fused=True)
+        most = 0
+        for step, grad in enumerate(grads, 1):
+            p.grad = grad.clone()
+            opt.step()
+            if guard and step % MOMENT_GUARD_EVERY == 0:
+                zero_vanishing_moments(opt)
+            most = max(most, _subnormals(opt))
+        params.append(p.detach())
+        seen.append(most)
+    assert seen[0] > 1000 and seen[1] == 0
+    assert torch.allclose(params[0], params[1], rtol=0.0, atol=1e-9)

@@ -1,4 +1,5 @@
-"""Adam for dense-grid tables with sparse (row) gradients: only the touched rows move.
+"""Adam for dense-grid tables with sparse (row) gradients: only the touched rows move; and the
+guard that keeps Adam's moments out of the subnormal float range.
 
 A step of a NeuS batch touches a small share of a fine grid's rows (its samples' cell corners),
 so dense Adam spends most of its time on rows with zero gradient (and its moments still move
@@ -17,6 +18,32 @@ from numba import njit
 
 from ltcli.fields.trilinear import row_slot
 from ltcli.fields.trilinear_numba import compact_row
+
+#: Adam moments of smaller magnitude are set to zero by :func:`zero_vanishing_moments`
+VANISHING_MOMENT = 1e-35
+#: ... which the trainer calls every this many steps, so a first moment at the guard (decaying
+#: by beta1 = 0.9 per step, 64 steps from 1e-35 to the subnormal range) is zeroed before it gets there
+MOMENT_GUARD_EVERY = 32
+
+
+@torch.no_grad()
+def zero_vanishing_moments(optimizer: torch.optim.Optimizer, below: float = VANISHING_MOMENT) -> None:
+    """Set the Adam moments (``exp_avg``, ``exp_avg_sq``) of ``optimizer`` whose magnitude is
+    below ``below`` to exactly zero, in place.
+
+    The moments of grid rows no ray touches any more decay geometrically (0.9 and 0.99 per step)
+    through the subnormal range (|x| < 1.2e-38 in float32), where x86 cores take a slow microcode
+    path per operation: after 6500 lego steps 60-73 % of the color grids' moments were subnormal
+    and the fused Adam update made a training step 1.6x slower (README design notes). Values
+    this small move nothing: a first moment below 1e-35 against the tables' epsilon of 1e-15
+    moves its parameter by under 1e-20 of the learning rate, and a second moment below 1e-35
+    changes the step's denominator by under 3.2e-18. (Flushing subnormals process-wide instead,
+    ``torch.set_flush_denormal``, crashed SciPy's cKDTree on repeated points.)"""
+    for state in optimizer.state.values():
+        for key in ("exp_avg", "exp_avg_sq"):
+            t = state.get(key)
+            if isinstance(t, torch.Tensor) and t.is_floating_point():
+                t.masked_fill_(t.abs() < below, 0.0)
 
 
 @njit(cache=True)

@@ -24,7 +24,7 @@ from ltcli.fields import build_field
 from ltcli.neus.config import TrainConfig
 from ltcli.neus.model import NeuSModel
 from ltcli.neus.occupancy import OccupancyGrid
-from ltcli.neus.optim import RowAdam
+from ltcli.neus.optim import MOMENT_GUARD_EVERY, RowAdam, zero_vanishing_moments
 from ltcli.neus.regularizers import normal_smoothness, surface_points
 from ltcli.neus.renderer import render_rays
 from ltcli.neus.sampling import near_far_box
@@ -237,6 +237,9 @@ class Trainer:
         for o in self.optims:
             o.step()
         self.step += 1
+        if self.step % MOMENT_GUARD_EVERY == 0:
+            for o in self.optims:
+                zero_vanishing_moments(o)
         se = (out["color"].detach().clamp(0, 1) - rgb).square().mean(-1)
         mse = float(se.mean() if cfg.color_loss_on != "mask" else (se * alpha).sum() / alpha.sum().clamp_min(1e-5))
         terms.update(loss=float(loss.detach()), psnr=-10.0 * math.log10(max(mse, 1e-12)), s=float(self.model.inv_s().detach()))
