@@ -33,7 +33,7 @@ def zero_vanishing_moments(optimizer: torch.optim.Optimizer, below: float = VANI
 
     The moments of grid rows no ray touches any more decay geometrically (0.9 and 0.99 per step)
     through the subnormal range (|x| < 1.2e-38 in float32), where x86 cores take a slow microcode
-    path per operation: after 6500 lego steps 60-73 % of the color grids' moments were subnormal
+    path per operation: after 6600 lego steps 60-73 % of the color grids' moments were subnormal
     and the fused Adam update made a training step 1.6x slower (README design notes). Values
     this small move nothing: a first moment below 1e-35 against the tables' epsilon of 1e-15
     moves its parameter by under 1e-20 of the learning rate, and a second moment below 1e-35
