@@ -41,9 +41,8 @@ def zero_vanishing_moments(optimizer: torch.optim.Optimizer, below: float = VANI
     ``torch.set_flush_denormal``, crashed SciPy's cKDTree on repeated points.)"""
     for state in optimizer.state.values():
         for key in ("exp_avg", "exp_avg_sq"):
-            t = state.get(key)
-            if isinstance(t, torch.Tensor) and t.is_floating_point():
-                t.masked_fill_(t.abs() < below, 0.0)
+            if key in state:
+                state[key].masked_fill_(state[key].abs() < below, 0.0)
 
 
 @njit(cache=True)
