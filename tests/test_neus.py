@@ -15,10 +15,10 @@ from ltcli.metrics.image import psnr
 from ltcli.neus.config import TrainConfig, preset
 from ltcli.neus.hitpoints import render_hits
 from ltcli.neus.occupancy import OccupancyGrid
-from ltcli.neus.regularizers import normal_smoothness, surface_points
+from ltcli.neus.regularizers import normal_smoothness, projected_points, surface_points
 from ltcli.neus.renderer import RenderConfig, render_rays
 from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
-from ltcli.neus.schedule import cos_anneal_ratio, lr_factor
+from ltcli.neus.schedule import cos_anneal_ratio, lr_factor, smoothness_factor
 from ltcli.neus.trainer import Trainer
 from ltcli.neus.views import RayBank, render_view
 
@@ -75,6 +75,31 @@ def test_exponential_decay_loses_the_same_fraction_of_the_rate_per_step():
     assert lr_factor(600, total, 1 / 11, final) == pytest.approx((1 + final) / 2)  # cosine: halfway
     with pytest.raises(ValueError, match="unknown decay"):
         lr_factor(600, total, 1 / 11, final, "linear")
+
+
+def test_smoothness_factor_falls_log_linearly_to_its_final_ratio():
+    f = [smoothness_factor(s, 1000, 1e-2) for s in range(1001)]
+    assert f[0] == 1.0 and f[500] == pytest.approx(0.1) and f[1000] == pytest.approx(1e-2)
+    assert [b / a for a, b in zip(f, f[1:])] == pytest.approx([1e-2 ** (1 / 1000)] * 1000)
+    assert smoothness_factor(1500, 1000, 1e-2) == pytest.approx(1e-2)           # past the end: the final ratio
+    assert {smoothness_factor(s, 1000, 1.0) for s in range(0, 1001, 100)} == {1.0}   # off
+
+
+@pytest.mark.parametrize("step", [0, 5, 10])
+def test_the_grid_smoothness_weight_follows_the_smoothness_factor(tmp_path, step):
+    """The step's loss is the weighted sum of its terms, the grid smoothness weight times the
+    factor (0.01 ** (step / 10) for final ratio 0.01), the other terms' weights as given."""
+    cfg = _tiny_cfg(10, smooth_final_ratio=0.01, smooth_weight=0.5, normal_smooth_weight=0.3, eikonal_weight=0.2,
+                    mask_weight=0.7)
+    tr = Trainer(cfg, RayBank.from_views(scene.views(4, 12)), [], scene.WHITE, tmp_path, progress=False)
+    tr.step = step
+    with torch.no_grad():                                          # rough levels: a smoothness term > 0
+        for level in tr.model.field.sdf_levels:
+            level.normal_(0.0, 0.01, generator=torch.Generator().manual_seed(1))
+    t = tr.train_step()
+    assert t["smooth"] > 0 and t["normal_smooth"] > 0
+    want = t["color"] + 0.2 * t["eikonal"] + 0.7 * t["mask"] + 0.3 * t["normal_smooth"]
+    assert t["loss"] == pytest.approx(want + 0.01 ** (step / 10) * 0.5 * t["smooth"], rel=1e-5)
 
 
 def test_near_far_contains_the_sphere_chord():
@@ -199,6 +224,41 @@ def test_normal_smoothness_is_the_curvature_of_the_sphere_and_zero_on_a_plane():
 
     assert float(normal_smoothness(Plane(), pts, sigma, gen)) == pytest.approx(0.0, abs=1e-12)
     assert float(normal_smoothness(Plane(), pts[:0], sigma, gen)) == 0.0
+
+
+def test_projected_points_land_on_the_plane_and_the_sphere_within_the_band():
+    gen = torch.Generator().manual_seed(0)
+    x = torch.rand(4000, 3, generator=gen, dtype=torch.float64) * 2 - 1
+    n = torch.tensor([0.6, 0.0, 0.8], dtype=torch.float64)
+    plane = 2.0 * (x @ n - 0.1)                                    # not a distance (|grad| 2): a Newton step
+    p = projected_points(x, plane, 2.0 * n.expand_as(x), 0.2)     # ... still lands on its zero set
+    keep = plane.abs() < 0.2
+    assert p.shape == (int(keep.sum()), 3) and 0 < len(p) < len(x)
+    assert torch.allclose(p @ n, torch.full((len(p),), 0.1, dtype=torch.float64))
+    assert torch.allclose(p - x[keep], (0.1 - x[keep] @ n)[:, None] * n)    # moved along the normal only
+    r = x.norm(dim=-1)
+    p = projected_points(x, r - 0.5, x / r[:, None], 0.1)          # the exact sphere: onto it
+    assert torch.allclose(p.norm(dim=-1), torch.full((len(p),), 0.5, dtype=torch.float64))
+
+
+def test_the_normal_term_also_takes_the_projected_random_points(tmp_path, monkeypatch):
+    """With ``normal_smooth_band`` the normal term's points are the rays' surface points followed
+    by the eikonal term's random box points within the band, projected onto the surface."""
+    import ltcli.neus.trainer as trainer_mod
+
+    seen = []
+    monkeypatch.setattr(trainer_mod, "normal_smoothness", lambda field, pts, *a: seen.append(pts) or pts.sum() * 0.0)
+    bank = RayBank.from_views(scene.views(4, 12))
+    counts = {}
+    for band in (0.0, 0.1):
+        cfg = _tiny_cfg(1, normal_smooth_weight=0.01, eikonal_random_points=4096, normal_smooth_band=band)
+        Trainer(cfg, bank, [], scene.WHITE, tmp_path / str(band), progress=False).train_step()
+        counts[band] = len(seen[-1])
+    extra = seen[-1][counts[0.0]:]                                 # the same rays: the same surface points first
+    # the shell |r - 0.5| < 0.1 is 0.637 / 8 of the box [-1, 1]^3: about 326 of the 4096 points
+    assert 260 < len(extra) < 390
+    # the initial field is the sphere of radius 0.5: the points land on it
+    assert torch.allclose(extra.norm(dim=-1), torch.full((len(extra),), 0.5), atol=1e-5)
 
 
 def test_normal_smoothness_descent_smooths_a_noisy_grid_field():
@@ -449,7 +509,8 @@ def test_color_norm_l2_descends_to_the_mean_and_l1_to_the_median(masked):
     assert float(err.grad.abs().mean()) == pytest.approx(1.0 / err.numel())
 
 
-@pytest.mark.parametrize("key, value", [("color_norm", "l3"), ("lr_decay", "linear")])
+@pytest.mark.parametrize("key, value", [("color_norm", "l3"), ("lr_decay", "linear"), ("smooth_final_ratio", 0.0),
+                                        ("normal_smooth_band", -0.1)])
 def test_an_unknown_loss_norm_or_decay_is_a_one_line_error(tmp_path, key, value):
     with pytest.raises(LtraceError, match=f"{key} must be"):
         Trainer(_tiny_cfg(1, **{key: value}), RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path,

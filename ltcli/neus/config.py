@@ -36,8 +36,13 @@ class TrainConfig:
     eikonal_random_points: int = 0            # extra uniform points in the box for the eikonal term
     mask_weight: float = 0.1
     smooth_weight: float = 0.0                # grid smoothness prior (grid fields only)
-    normal_smooth_weight: float = 0.0         # surface normal smoothness at the rendered surface points
+    normal_smooth_weight: float = 0.0         # surface normal smoothness at the rendered surface points (and
+                                              # the projected ones of normal_smooth_band)
     normal_smooth_radius: float = 0.01        # ... offset std of its point pairs (world units)
+    smooth_final_ratio: float = 1.0           # smooth_weight falls log-linearly to this fraction of it
+    normal_smooth_band: float = 0.0           # > 0: the eikonal term's random box points within this SDF
+                                              # distance, projected onto the surface, join the normal term's
+                                              # points (needs eikonal_random_points > 0)
     color_loss_on: str = "all"                # "all" pixels (composited on the background) | "mask"
     loss_space: str = "linear"                # color loss on "linear" radiance or "srgb"-encoded (as scored)
     color_norm: str = "l1"                    # color loss: "l1" | "l2" (squared, as PSNR scores; color_error_loss)
@@ -98,10 +103,17 @@ def preset(name: str) -> TrainConfig:
         # linear, 0.1): 600 steps, blocks / thin / glossy test PSNR 34.12 / 34.16 / 33.07 -> 35.23 / 34.96 /
         # 33.95 dB, NC 0.888 / 0.941 / 0.888 -> 0.892 / 0.944 / 0.893, Chamfer 0.0137 / 0.0200 / 0.0223 ->
         # 0.0132 / 0.0202 / 0.0212; lego 100x100, 2000 steps: 25.32 -> 26.00 dB (README "Geometry")
+        # grid smoothness falling to 0.3 of its weight over the run, and the normal term also at the
+        # eikonal term's random points within 0.05 of the surface, projected onto it (was constant, rays'
+        # surface points only): geometry bench, 2000 steps, blocks / glossy Chamfer 0.762 / 1.131 -> 0.584 /
+        # 1.072 %, NC 0.920 / 0.911 -> 0.916 / 0.920, observed Chamfer 0.469 / 0.576 -> 0.448 / 0.471 %
+        # (glossy seed 1: 1.151 / 0.911 -> 0.976 / 0.917; thin level); lego make-bench 28.74 -> 29.35 dB (README
+        # "Geometry", session 19)
         return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
                            anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048,
-                           smooth_weight=0.015, normal_smooth_weight=0.01, normal_smooth_radius=0.02,
+                           smooth_weight=0.015, smooth_final_ratio=0.3, normal_smooth_weight=0.01,
+                           normal_smooth_radius=0.02, normal_smooth_band=0.05,
                            mask_weight=1.0, ckpt_every=100,
                            field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96)),
                            render=RenderConfig(n_samples=32, n_importance=32, up_sample_steps=2, sample_in_box=True,

@@ -1,4 +1,5 @@
-"""Surface regularizers of the SDF that act where the images put the surface."""
+"""Surface regularizers of the SDF at its zero set: where the images put it (the rays' surface points)
+and anywhere in the box (random points projected onto it)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,16 @@ def surface_points(origins: torch.Tensor, dirs: torch.Tensor, depth: torch.Tenso
     keep = weight_sum.detach() > min_opacity
     t = depth.detach()[keep] / weight_sum.detach()[keep]
     return origins[keep] + dirs[keep] * t[:, None]
+
+
+def projected_points(x: torch.Tensor, sdf: torch.Tensor, grad: torch.Tensor, band: float) -> torch.Tensor:
+    """(K, 3) detached projections onto the zero level set of the points ``x`` (N, 3) whose SDF
+    values ``sdf`` (N,) lie within ``band`` (world units) of it: one Newton step
+    ``x - sdf * grad / |grad|^2`` with the SDF gradients ``grad`` (N, 3): exact for a linear
+    field and for an exact signed distance (a sphere), off by second order in ``sdf`` otherwise."""
+    keep = sdf.detach().abs() < band
+    g = grad.detach()[keep]
+    return x.detach()[keep] - (sdf.detach()[keep] / g.square().sum(-1).clamp_min(1e-12))[:, None] * g
 
 
 def normal_smoothness(field: SurfaceField, points: torch.Tensor, radius: float,

@@ -32,6 +32,13 @@ def lr_factor(step: int, total: int, warmup_frac: float = PAPER_WARMUP_FRAC,
     return final_ratio + (1.0 - final_ratio) * 0.5 * (1.0 + math.cos(math.pi * p))
 
 
+def smoothness_factor(step: int, total: int, final_ratio: float) -> float:
+    """Multiplier of the grid smoothness weight at ``step`` of ``total``: ``final_ratio ** p``
+    with ``p = step / total`` (1 at the start, ``final_ratio`` at the end; 1 throughout for
+    ``final_ratio`` 1), so the prior that settles the early surface gives way to the images late."""
+    return final_ratio ** min(1.0, step / max(total, 1))
+
+
 def cos_anneal_ratio(step: int, total: int, anneal_frac: float) -> float:
     """NeuS' cosine-annealing ratio: 0 -> 1 linearly over ``anneal_frac * total`` steps."""
     end = anneal_frac * total

@@ -25,12 +25,12 @@ from ltcli.neus.config import TrainConfig
 from ltcli.neus.model import NeuSModel
 from ltcli.neus.occupancy import OccupancyGrid
 from ltcli.neus.optim import MOMENT_GUARD_EVERY, RowAdam, zero_vanishing_moments
-from ltcli.neus.regularizers import normal_smoothness, surface_points
+from ltcli.neus.regularizers import normal_smoothness, projected_points, surface_points
 from ltcli.neus.renderer import render_rays
 from ltcli.neus.sampling import near_far_box
 from ltcli.metrics.image import psnr
 from ltcli.neus.report import save_curve_png, save_validation_png
-from ltcli.neus.schedule import LR_DECAYS, cos_anneal_ratio, lr_factor
+from ltcli.neus.schedule import LR_DECAYS, cos_anneal_ratio, lr_factor, smoothness_factor
 from ltcli.neus.views import RayBank, ViewRays, render_view
 
 CHECKPOINT = "checkpoint.pt"
@@ -92,6 +92,10 @@ class Trainer:
             raise LtraceError(f"loss_space must be 'linear' or 'srgb', got '{cfg.loss_space}'")
         if cfg.color_norm not in ("l1", "l2"):
             raise LtraceError(f"color_norm must be 'l1' or 'l2', got '{cfg.color_norm}'")
+        if not 0.0 < cfg.smooth_final_ratio <= 1.0:
+            raise LtraceError(f"smooth_final_ratio must be in (0, 1], got {cfg.smooth_final_ratio}")
+        if cfg.normal_smooth_band < 0:
+            raise LtraceError(f"normal_smooth_band must be >= 0, got {cfg.normal_smooth_band}")
         if cfg.lr_decay not in LR_DECAYS:
             raise LtraceError(f"lr_decay must be one of {', '.join(LR_DECAYS)}, got '{cfg.lr_decay}'")
         self.cfg = cfg
@@ -211,11 +215,14 @@ class Trainer:
             err = (out["color"] - rgb).abs()
         color_loss = color_error_loss(err, alpha if cfg.color_loss_on == "mask" else None, cfg.color_norm)
         eik = out["eikonal"]
+        off_ray = torch.zeros(0, 3, device=self.device)          # surface points off the rays (normal term)
         if cfg.eikonal_random_points > 0:
             lo, hi = torch.tensor(cfg.field.aabb, device=self.device, dtype=torch.float32)
             x = lo + (hi - lo) * torch.rand(cfg.eikonal_random_points, 3, generator=self.gen, device=self.device)
-            _, g, _ = self.model.field.sdf_gradient(x, create_graph=True)
+            sdf, g, _ = self.model.field.sdf_gradient(x, create_graph=True)
             eik = 0.5 * (eik + (g.norm(dim=-1) - 1.0).square().mean())
+            if cfg.normal_smooth_band > 0:
+                off_ray = projected_points(x, sdf, g, cfg.normal_smooth_band)
         loss = color_loss + cfg.eikonal_weight * eik
         terms = {"color": float(color_loss.detach()), "eikonal": float(eik.detach())}
         if cfg.mask_weight > 0:
@@ -224,10 +231,10 @@ class Trainer:
             terms["mask"] = float(mask_loss.detach())
         if cfg.smooth_weight > 0 and hasattr(self.model.field, "smoothness"):
             sm = self.model.field.smoothness(self.gen)
-            loss = loss + cfg.smooth_weight * sm
+            loss = loss + smoothness_factor(self.step, cfg.iters, cfg.smooth_final_ratio) * cfg.smooth_weight * sm
             terms["smooth"] = float(sm.detach())
         if cfg.normal_smooth_weight > 0:
-            pts = surface_points(origins, dirs, out["depth"], out["weight_sum"])
+            pts = torch.cat([surface_points(origins, dirs, out["depth"], out["weight_sum"]), off_ray])
             ns = normal_smoothness(self.model.field, pts, cfg.normal_smooth_radius, self.gen)
             loss = loss + cfg.normal_smooth_weight * ns
             terms["normal_smooth"] = float(ns.detach())
