@@ -511,7 +511,7 @@ def test_color_norm_l2_descends_to_the_mean_and_l1_to_the_median(masked):
 
 @pytest.mark.parametrize("key, value", [("color_norm", "l3"), ("lr_decay", "linear"), ("smooth_final_ratio", 0.0),
                                         ("normal_smooth_band", -0.1)])
-def test_an_unknown_loss_norm_or_decay_is_a_one_line_error(tmp_path, key, value):
+def test_an_unknown_loss_norm_or_decay_or_an_out_of_range_smoothness_option_is_a_one_line_error(tmp_path, key, value):
     with pytest.raises(LtraceError, match=f"{key} must be"):
         Trainer(_tiny_cfg(1, **{key: value}), RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path,
                 progress=False)

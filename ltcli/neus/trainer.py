@@ -215,14 +215,14 @@ class Trainer:
             err = (out["color"] - rgb).abs()
         color_loss = color_error_loss(err, alpha if cfg.color_loss_on == "mask" else None, cfg.color_norm)
         eik = out["eikonal"]
-        off_ray = torch.zeros(0, 3, device=self.device)          # surface points off the rays (normal term)
+        off_ray: list[torch.Tensor] = []                          # surface points off the rays (normal term)
         if cfg.eikonal_random_points > 0:
             lo, hi = torch.tensor(cfg.field.aabb, device=self.device, dtype=torch.float32)
             x = lo + (hi - lo) * torch.rand(cfg.eikonal_random_points, 3, generator=self.gen, device=self.device)
             sdf, g, _ = self.model.field.sdf_gradient(x, create_graph=True)
             eik = 0.5 * (eik + (g.norm(dim=-1) - 1.0).square().mean())
             if cfg.normal_smooth_band > 0:
-                off_ray = projected_points(x, sdf, g, cfg.normal_smooth_band)
+                off_ray.append(projected_points(x, sdf, g, cfg.normal_smooth_band))
         loss = color_loss + cfg.eikonal_weight * eik
         terms = {"color": float(color_loss.detach()), "eikonal": float(eik.detach())}
         if cfg.mask_weight > 0:
@@ -234,7 +234,7 @@ class Trainer:
             loss = loss + smoothness_factor(self.step, cfg.iters, cfg.smooth_final_ratio) * cfg.smooth_weight * sm
             terms["smooth"] = float(sm.detach())
         if cfg.normal_smooth_weight > 0:
-            pts = torch.cat([surface_points(origins, dirs, out["depth"], out["weight_sum"]), off_ray])
+            pts = torch.cat([surface_points(origins, dirs, out["depth"], out["weight_sum"]), *off_ray])
             ns = normal_smoothness(self.model.field, pts, cfg.normal_smooth_radius, self.gen)
             loss = loss + cfg.normal_smooth_weight * ns
             terms["normal_smooth"] = float(ns.detach())
