@@ -15,7 +15,7 @@ from ltcli.metrics.image import psnr
 from ltcli.neus.config import TrainConfig, preset
 from ltcli.neus.hitpoints import render_hits
 from ltcli.neus.occupancy import OccupancyGrid
-from ltcli.neus.regularizers import normal_smoothness, projected_points, surface_points
+from ltcli.neus.regularizers import camera_centres, facing_no_camera, hidden_area, normal_smoothness, projected_points, surface_points
 from ltcli.neus.renderer import RenderConfig, render_rays
 from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
 from ltcli.neus.schedule import cos_anneal_ratio, lr_factor, smoothness_factor
@@ -90,15 +90,15 @@ def test_the_grid_smoothness_weight_follows_the_smoothness_factor(tmp_path, step
     """The step's loss is the weighted sum of its terms, the grid smoothness weight times the
     factor (0.01 ** (step / 10) for final ratio 0.01), the other terms' weights as given."""
     cfg = _tiny_cfg(10, smooth_final_ratio=0.01, smooth_weight=0.5, normal_smooth_weight=0.3, eikonal_weight=0.2,
-                    mask_weight=0.7)
+                    mask_weight=0.7, hidden_area_weight=0.4)
     tr = Trainer(cfg, RayBank.from_views(scene.views(4, 12)), [], scene.WHITE, tmp_path, progress=False)
     tr.step = step
     with torch.no_grad():                                          # rough levels: a smoothness term > 0
         for level in tr.model.field.sdf_levels:
             level.normal_(0.0, 0.01, generator=torch.Generator().manual_seed(1))
     t = tr.train_step()
-    assert t["smooth"] > 0 and t["normal_smooth"] > 0
-    want = t["color"] + 0.2 * t["eikonal"] + 0.7 * t["mask"] + 0.3 * t["normal_smooth"]
+    assert t["smooth"] > 0 and t["normal_smooth"] > 0 and t["hidden_area"] > 0    # 4 cameras leave some unfaced
+    want = t["color"] + 0.2 * t["eikonal"] + 0.7 * t["mask"] + 0.3 * t["normal_smooth"] + 0.4 * t["hidden_area"]
     assert t["loss"] == pytest.approx(want + 0.01 ** (step / 10) * 0.5 * t["smooth"], rel=1e-5)
 
 
@@ -277,6 +277,67 @@ def test_normal_smoothness_descent_smooths_a_noisy_grid_field():
         opt.step()
     after = float(normal_smoothness(field, pts, 0.05, torch.Generator().manual_seed(2)).detach())
     assert after < 0.5 * before
+
+
+def test_facing_no_camera_is_the_back_side_of_every_camera():
+    """On a sphere of radius 0.5 (normal = x / 0.5) a camera at c faces the point when
+    n . (c - x) > 0: for c = (0, 0, 3) that is n_z > 1/6, for (3, 0, 0) n_x > 1/6."""
+    gen = torch.Generator().manual_seed(0)
+    n = torch.nn.functional.normalize(torch.randn(5000, 3, generator=gen, dtype=torch.float64), dim=-1)
+    centres = torch.tensor([[0.0, 0.0, 3.0], [3.0, 0.0, 0.0]], dtype=torch.float64)
+    hidden = facing_no_camera(0.5 * n, 7.0 * n, centres)                     # the gradient's length is irrelevant
+    assert torch.equal(hidden, (n[:, 2] <= 1 / 6) & (n[:, 0] <= 1 / 6))
+    # a camera at most 20 deg above the tangent plane does not count: cos(n, c - x) <= sin 20 deg,
+    # with c - x = (0, 0, 3) - 0.5 n: n . (c - x) = 3 n_z - 0.5, |c - x|^2 = 9.25 - 3 n_z
+    grazing = facing_no_camera(0.5 * n, n, centres[:1], 20.0)
+    cos = (3 * n[:, 2] - 0.5) / torch.sqrt(9.25 - 3 * n[:, 2])
+    assert torch.equal(grazing, cos <= math.sin(math.radians(20.0)))
+    assert bool((grazing & ~facing_no_camera(0.5 * n, n, centres[:1])).any())   # it hides more
+
+
+def test_camera_centres_are_the_distinct_ray_origins():
+    bank = RayBank.from_views(scene.views(5, 8))                    # 5 pinhole cameras, 64 rays each
+    want = torch.stack([torch.from_numpy(c.c2w[:3, 3]).float() for c in scene.cameras(5, 8)])
+    got = camera_centres(bank.origins)
+    assert got.shape == (5, 3) and torch.allclose(torch.sort(got, 0).values, torch.sort(want, 0).values, atol=1e-5)
+    spread = torch.arange(3000.0)[:, None].expand(3000, 3)            # 3000 distinct origins
+    assert torch.equal(camera_centres(spread, limit=4), spread[[0, 999, 1999, 2999]])
+
+
+def test_hidden_area_is_the_area_of_the_sphere_no_camera_faces():
+    """Exact SDF of a sphere of radius R = 0.5 in the box [-1, 1]^3, one camera at (0, 0, 3):
+    the hidden part is n_z <= R / 3, a zone of area 2 pi R^2 (1 + 1/6) = 1.833; with no camera
+    facing any of it (a camera inside the sphere, looking out: none) the whole 4 pi R^2."""
+    gen = torch.Generator().manual_seed(1)
+    x = torch.rand(1_000_000, 3, generator=gen, dtype=torch.float64) * 2 - 1
+    r = x.norm(dim=-1)
+    sdf, grad = r - 0.5, x / r[:, None]
+    zone = float(hidden_area(x, sdf, grad, torch.tensor([[0.0, 0.0, 3.0]], dtype=torch.float64), 0.01, 8.0))
+    assert zone == pytest.approx(2 * math.pi * 0.25 * (1 + 1 / 6), rel=0.02)
+    whole = float(hidden_area(x, sdf, grad, torch.zeros(1, 3, dtype=torch.float64), 0.01, 8.0))
+    assert whole == pytest.approx(math.pi, rel=0.02)
+    steep = float(hidden_area(x, 3.0 * sdf, 3.0 * grad, torch.zeros(1, 3, dtype=torch.float64), 0.03, 8.0))
+    assert steep == pytest.approx(whole, rel=0.02)                          # coarea: steepness does not count
+
+
+def test_hidden_area_descent_lifts_the_underside_and_keeps_the_seen_top():
+    """A grid field holding the sphere of radius 0.5, one camera high above it: descent on the
+    hidden area (with the eikonal term) raises the bottom pole (its SDF turns positive: the surface
+    moved up) while the top pole, which the camera faces, stays on the surface."""
+    field = build_field(FieldConfig(kind="grid", sdf_resolutions=(24,), color_resolutions=(4,), init_radius=0.5))
+    centres = torch.tensor([[0.0, 0.0, 30.0]])
+    gen = torch.Generator().manual_seed(3)
+    opt = torch.optim.Adam([field.sdf_levels[0]], lr=2e-3)
+    poles = torch.tensor([[0.0, 0.0, -0.5], [0.0, 0.0, 0.5]])
+    for _ in range(150):
+        x = torch.rand(8192, 3, generator=gen) * 2 - 1
+        sdf, g, _ = field.sdf_gradient(x, create_graph=True)
+        loss = hidden_area(x, sdf, g, centres, 0.04, 8.0) + 0.1 * (g.norm(dim=-1) - 1).square().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    bottom, top = field.sdf_gradient(poles, create_graph=False)[0].detach()
+    assert bottom > 0.03 and abs(float(top)) < 0.01
 
 
 def test_near_far_box_is_the_slab_intersection():
@@ -510,7 +571,8 @@ def test_color_norm_l2_descends_to_the_mean_and_l1_to_the_median(masked):
 
 
 @pytest.mark.parametrize("key, value", [("color_norm", "l3"), ("lr_decay", "linear"), ("smooth_final_ratio", 0.0),
-                                        ("normal_smooth_band", -0.1)])
+                                        ("normal_smooth_band", -0.1), ("hidden_area_weight", -1.0),
+                                        ("hidden_area_width", 0.0), ("hidden_area_grazing_deg", 90.0)])
 def test_an_unknown_loss_norm_or_decay_or_an_out_of_range_smoothness_option_is_a_one_line_error(tmp_path, key, value):
     with pytest.raises(LtraceError, match=f"{key} must be"):
         Trainer(_tiny_cfg(1, **{key: value}), RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path,

@@ -43,6 +43,11 @@ class TrainConfig:
     normal_smooth_band: float = 0.0           # > 0: the eikonal term's random box points within this SDF
                                               # distance, projected onto the surface, join the normal term's
                                               # points (needs eikonal_random_points > 0)
+    hidden_area_weight: float = 0.0           # weight of the area of the surface no training camera faces
+                                              # (regularizers.hidden_area; needs eikonal_random_points > 0)
+    hidden_area_width: float = 0.02           # ... its band's Gaussian std (world units)
+    hidden_area_grazing_deg: float = 0.0      # ... cameras at most this far above the surface's tangent
+                                              # plane do not count as facing it
     color_loss_on: str = "all"                # "all" pixels (composited on the background) | "mask"
     loss_space: str = "linear"                # color loss on "linear" radiance or "srgb"-encoded (as scored)
     color_norm: str = "l1"                    # color loss: "l1" | "l2" (squared, as PSNR scores; color_error_loss)
@@ -109,11 +114,15 @@ def preset(name: str) -> TrainConfig:
         # 1.072 %, NC 0.920 / 0.911 -> 0.916 / 0.920, observed Chamfer 0.469 / 0.576 -> 0.448 / 0.471 %
         # (glossy seed 1: 1.151 / 0.911 -> 0.976 / 0.917; thin level); lego make-bench 28.74 -> 29.35 dB (README
         # "Geometry", session 19)
+        # the least-area prior on the surface no training camera faces, weight 0.01 (was off): geometry
+        # bench, 2000 steps, blocks / glossy / thin Chamfer 0.584 / 1.072 / 1.028 -> 0.559 / 0.745 / 0.932 %,
+        # NC 0.916 / 0.920 / 0.961 -> 0.925 / 0.921 / 0.960 (glossy seed 1: 0.976 -> 0.767 %) (README
+        # "Geometry", session 20)
         return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
                            anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048,
                            smooth_weight=0.015, smooth_final_ratio=0.3, normal_smooth_weight=0.01,
-                           normal_smooth_radius=0.02, normal_smooth_band=0.05,
+                           normal_smooth_radius=0.02, normal_smooth_band=0.05, hidden_area_weight=0.01,
                            mask_weight=1.0, ckpt_every=100,
                            field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96)),
                            render=RenderConfig(n_samples=32, n_importance=32, up_sample_steps=2, sample_in_box=True,

@@ -1,7 +1,9 @@
 """Surface regularizers of the SDF at its zero set: where the images put it (the rays' surface points)
-and anywhere in the box (random points projected onto it)."""
+and anywhere in the box (random points projected onto it), and the area of the surface no camera faces."""
 
 from __future__ import annotations
+
+import math
 
 import torch
 
@@ -45,3 +47,47 @@ def normal_smoothness(field: SurfaceField, points: torch.Tensor, radius: float,
     n = g / g.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     a, b = n.chunk(2)
     return (a - b).square().sum(-1).mean()
+
+
+MAX_CENTRES = 1024      # camera centres the facing test compares with (evenly spaced beyond that)
+
+
+def camera_centres(origins: torch.Tensor, limit: int = MAX_CENTRES) -> torch.Tensor:
+    """(C, 3) the distinct ray origins of ``origins`` (M, 3): one per pinhole camera. Beyond
+    ``limit`` of them (rays that do not share origins) an evenly spaced subset of ``limit``."""
+    centres = torch.unique(origins, dim=0)
+    if centres.shape[0] > limit:
+        centres = centres[torch.linspace(0, centres.shape[0] - 1, limit, device=centres.device).long()]
+    return centres
+
+
+def facing_no_camera(x: torch.Tensor, grad: torch.Tensor, centres: torch.Tensor, grazing_deg: float = 0.0
+                     ) -> torch.Tensor:
+    """(N,) bool: the surface through each point ``x`` (N, 3) with SDF gradient ``grad`` (N, 3)
+    turns its outward side away from every camera centre in ``centres`` (C, 3), all in the world
+    frame, or shows it to them at no more than ``grazing_deg`` above its tangent plane:
+    ``cos(n, c - x) <= sin(grazing)`` for all c. No image shows where such surface lies
+    (occlusion aside: a surface facing a camera may still be hidden from it), e.g. the underside
+    of an object that cameras on the upper hemisphere look down on. A grazing view shows it only
+    as a silhouette, whose rim the mask loss already pins."""
+    n = grad.detach() / grad.detach().norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    to_cam = centres[None] - x.detach()[:, None]                                   # (N, C, 3)
+    cos = (to_cam * n[:, None]).sum(-1) / to_cam.norm(dim=-1).clamp_min(1e-12)
+    return cos.amax(1) <= math.sin(math.radians(grazing_deg))
+
+
+def hidden_area(x: torch.Tensor, sdf: torch.Tensor, grad: torch.Tensor, centres: torch.Tensor, width: float,
+                volume: float, grazing_deg: float = 0.0) -> torch.Tensor:
+    """Monte-Carlo estimate (world units^2) of the area of the zero level set where it faces no
+    camera (:func:`facing_no_camera` with ``grazing_deg``), from points ``x`` (N, 3) uniform in a
+    box of ``volume`` (world units^3) with their SDF values ``sdf`` (N,) and gradients ``grad`` (N, 3).
+
+    By the coarea formula ``volume * mean(k(sdf) |grad|)`` is the area of the level sets averaged
+    over the offsets with a Gaussian ``k`` of standard deviation ``width``; for a plane it does not
+    depend on how steep the field is. Its gradient moves the surface by mean-curvature flow, toward
+    the least-area surface that spans what the cameras pin: where the images are silent (below an
+    object, on the far side of a thin plate) it flattens what the visual hull leaves bulging."""
+    hidden = (sdf.detach().abs() < 4.0 * width) & facing_no_camera(x, grad, centres, grazing_deg)
+    f, g = sdf[hidden], grad[hidden]
+    k = torch.exp(-0.5 * (f / width).square()) / (width * math.sqrt(2.0 * math.pi))
+    return volume * (k * g.norm(dim=-1)).sum() / max(x.shape[0], 1)

@@ -25,7 +25,7 @@ from ltcli.neus.config import TrainConfig
 from ltcli.neus.model import NeuSModel
 from ltcli.neus.occupancy import OccupancyGrid
 from ltcli.neus.optim import MOMENT_GUARD_EVERY, RowAdam, zero_vanishing_moments
-from ltcli.neus.regularizers import normal_smoothness, projected_points, surface_points
+from ltcli.neus.regularizers import camera_centres, hidden_area, normal_smoothness, projected_points, surface_points
 from ltcli.neus.renderer import render_rays
 from ltcli.neus.sampling import near_far_box
 from ltcli.metrics.image import psnr
@@ -96,6 +96,12 @@ class Trainer:
             raise LtraceError(f"smooth_final_ratio must be in (0, 1], got {cfg.smooth_final_ratio}")
         if cfg.normal_smooth_band < 0:
             raise LtraceError(f"normal_smooth_band must be >= 0, got {cfg.normal_smooth_band}")
+        if cfg.hidden_area_weight < 0:
+            raise LtraceError(f"hidden_area_weight must be >= 0, got {cfg.hidden_area_weight}")
+        if not cfg.hidden_area_width > 0:
+            raise LtraceError(f"hidden_area_width must be > 0, got {cfg.hidden_area_width}")
+        if not 0.0 <= cfg.hidden_area_grazing_deg < 90.0:
+            raise LtraceError(f"hidden_area_grazing_deg must be in [0, 90), got {cfg.hidden_area_grazing_deg}")
         if cfg.lr_decay not in LR_DECAYS:
             raise LtraceError(f"lr_decay must be one of {', '.join(LR_DECAYS)}, got '{cfg.lr_decay}'")
         self.cfg = cfg
@@ -113,6 +119,7 @@ class Trainer:
         self.model = NeuSModel(field, cfg.init_variance, occ).to(self.device)
         self.optims = self._optimizers()
         self.ray_pool = self._informative_rays()
+        self.camera_centres = camera_centres(self.train_rays.origins) if cfg.hidden_area_weight > 0 else None
         self.gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.step = 0
         self.history: list[dict] = []
@@ -225,6 +232,11 @@ class Trainer:
                 off_ray.append(projected_points(x, sdf, g, cfg.normal_smooth_band))
         loss = color_loss + cfg.eikonal_weight * eik
         terms = {"color": float(color_loss.detach()), "eikonal": float(eik.detach())}
+        if cfg.hidden_area_weight > 0 and cfg.eikonal_random_points > 0:
+            area = hidden_area(x, sdf, g, self.camera_centres, cfg.hidden_area_width, float((hi - lo).prod()),
+                               cfg.hidden_area_grazing_deg)
+            loss = loss + cfg.hidden_area_weight * area
+            terms["hidden_area"] = float(area.detach())
         if cfg.mask_weight > 0:
             mask_loss = F.binary_cross_entropy(out["weight_sum"].clamp(1e-3, 1 - 1e-3), alpha.clamp(0, 1))
             loss = loss + cfg.mask_weight * mask_loss
