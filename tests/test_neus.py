@@ -570,6 +570,12 @@ def test_color_norm_l2_descends_to_the_mean_and_l1_to_the_median(masked):
     assert float(err.grad.abs().mean()) == pytest.approx(1.0 / err.numel())
 
 
+def test_the_hidden_area_term_without_its_sample_points_is_a_one_line_error(tmp_path):
+    with pytest.raises(LtraceError, match="needs eikonal_random_points > 0"):
+        Trainer(_tiny_cfg(1, hidden_area_weight=0.01, eikonal_random_points=0), RayBank.from_views(scene.views(1, 8)),
+                [], scene.WHITE, tmp_path, progress=False)
+
+
 @pytest.mark.parametrize("key, value", [("color_norm", "l3"), ("lr_decay", "linear"), ("smooth_final_ratio", 0.0),
                                         ("normal_smooth_band", -0.1), ("hidden_area_weight", -1.0),
                                         ("hidden_area_width", 0.0), ("hidden_area_grazing_deg", 90.0)])

@@ -87,7 +87,8 @@ def hidden_area(x: torch.Tensor, sdf: torch.Tensor, grad: torch.Tensor, centres:
     depend on how steep the field is. Its gradient moves the surface by mean-curvature flow, toward
     the least-area surface that spans what the cameras pin: where the images are silent (below an
     object, on the far side of a thin plate) it flattens what the visual hull leaves bulging."""
-    hidden = (sdf.detach().abs() < 4.0 * width) & facing_no_camera(x, grad, centres, grazing_deg)
+    band = torch.nonzero(sdf.detach().abs() < 4.0 * width).squeeze(1)         # the kernel is ~0 beyond
+    hidden = band[facing_no_camera(x[band], grad[band], centres, grazing_deg)]
     f, g = sdf[hidden], grad[hidden]
     k = torch.exp(-0.5 * (f / width).square()) / (width * math.sqrt(2.0 * math.pi))
     return volume * (k * g.norm(dim=-1)).sum() / max(x.shape[0], 1)

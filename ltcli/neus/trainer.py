@@ -98,6 +98,8 @@ class Trainer:
             raise LtraceError(f"normal_smooth_band must be >= 0, got {cfg.normal_smooth_band}")
         if cfg.hidden_area_weight < 0:
             raise LtraceError(f"hidden_area_weight must be >= 0, got {cfg.hidden_area_weight}")
+        if cfg.hidden_area_weight > 0 and cfg.eikonal_random_points <= 0:
+            raise LtraceError("hidden_area_weight > 0 needs eikonal_random_points > 0 (its sample points)")
         if not cfg.hidden_area_width > 0:
             raise LtraceError(f"hidden_area_width must be > 0, got {cfg.hidden_area_width}")
         if not 0.0 <= cfg.hidden_area_grazing_deg < 90.0:
@@ -232,7 +234,7 @@ class Trainer:
                 off_ray.append(projected_points(x, sdf, g, cfg.normal_smooth_band))
         loss = color_loss + cfg.eikonal_weight * eik
         terms = {"color": float(color_loss.detach()), "eikonal": float(eik.detach())}
-        if cfg.hidden_area_weight > 0 and cfg.eikonal_random_points > 0:
+        if cfg.hidden_area_weight > 0:
             area = hidden_area(x, sdf, g, self.camera_centres, cfg.hidden_area_width, float((hi - lo).prod()),
                                cfg.hidden_area_grazing_deg)
             loss = loss + cfg.hidden_area_weight * area
