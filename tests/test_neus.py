@@ -15,7 +15,8 @@ from ltcli.metrics.image import psnr
 from ltcli.neus.config import TrainConfig, preset
 from ltcli.neus.hitpoints import render_hits
 from ltcli.neus.occupancy import OccupancyGrid
-from ltcli.neus.regularizers import camera_centres, facing_no_camera, hidden_area, normal_smoothness, projected_points, surface_points
+from ltcli.neus.regularizers import (camera_centres, facing_no_camera, hidden_area, normal_smoothness, projected_points,
+                                     surface_points)
 from ltcli.neus.renderer import RenderConfig, render_rays
 from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
 from ltcli.neus.schedule import cos_anneal_ratio, lr_factor, smoothness_factor
@@ -572,8 +573,8 @@ def test_color_norm_l2_descends_to_the_mean_and_l1_to_the_median(masked):
 
 def test_the_hidden_area_term_without_its_sample_points_is_a_one_line_error(tmp_path):
     with pytest.raises(LtraceError, match="needs eikonal_random_points > 0"):
-        Trainer(_tiny_cfg(1, hidden_area_weight=0.01, eikonal_random_points=0), RayBank.from_views(scene.views(1, 8)),
-                [], scene.WHITE, tmp_path, progress=False)
+        Trainer(_tiny_cfg(1, hidden_area_weight=0.01, eikonal_random_points=0),
+                RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path, progress=False)
 
 
 @pytest.mark.parametrize("key, value", [("color_norm", "l3"), ("lr_decay", "linear"), ("smooth_final_ratio", 0.0),
