@@ -70,7 +70,7 @@ def facing_no_camera(x: torch.Tensor, grad: torch.Tensor, centres: torch.Tensor,
     (occlusion aside: a surface facing a camera may still be hidden from it), e.g. the underside
     of an object that cameras on the upper hemisphere look down on. A grazing view shows it only
     as a silhouette, whose rim the mask loss already pins."""
-    n = grad.detach() / grad.detach().norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    n = torch.nn.functional.normalize(grad.detach(), dim=-1, eps=1e-12)
     to_cam = centres[None] - x.detach()[:, None]                                   # (N, C, 3)
     cos = (to_cam * n[:, None]).sum(-1) / to_cam.norm(dim=-1).clamp_min(1e-12)
     return cos.amax(1) <= math.sin(math.radians(grazing_deg))
