@@ -19,7 +19,8 @@ from ltcli.neus.regularizers import (camera_centres, facing_no_camera, hidden_ar
                                      surface_points)
 from ltcli.neus.renderer import RenderConfig, render_rays
 from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
-from ltcli.neus.schedule import cos_anneal_ratio, lr_factor, smoothness_factor
+from ltcli.neus.model import NeuSModel
+from ltcli.neus.schedule import cos_anneal_ratio, lr_factor, sharpness_floor, smoothness_factor
 from ltcli.neus.trainer import Trainer
 from ltcli.neus.views import RayBank, render_view
 
@@ -84,6 +85,26 @@ def test_smoothness_factor_falls_log_linearly_to_its_final_ratio():
     assert [b / a for a, b in zip(f, f[1:])] == pytest.approx([1e-2 ** (1 / 1000)] * 1000)
     assert smoothness_factor(1500, 1000, 1e-2) == pytest.approx(1e-2)           # past the end: the final ratio
     assert {smoothness_factor(s, 1000, 1.0) for s in range(0, 1001, 100)} == {1.0}   # off
+
+
+def test_sharpness_floor_rises_log_linearly_to_its_final_value():
+    f = [sharpness_floor(s, 1000, 20.0, 2000.0) for s in range(1001)]
+    assert f[0] == pytest.approx(20.0) and f[500] == pytest.approx(200.0) and f[1000] == pytest.approx(2000.0)
+    assert [b / a for a, b in zip(f, f[1:])] == pytest.approx([100.0 ** (1 / 1000)] * 1000)
+    assert sharpness_floor(1500, 1000, 20.0, 2000.0) == pytest.approx(2000.0)    # past the end: the final value
+    assert {sharpness_floor(s, 1000, 20.0, 0.0) for s in range(0, 1001, 100)} == {0.0}   # off
+
+
+@pytest.mark.parametrize("variance, floor", [(0.3, 100.0), (0.6, 100.0), (0.3, 0.0)])
+def test_the_sharpness_floor_raises_s_and_the_learned_value_keeps_its_gradient(variance, floor):
+    """s = max(exp(10 v), floor); ds/dv = 10 exp(10 v) whether or not the floor holds s up."""
+    model = NeuSModel(ExactSphere(), init_variance=variance)
+    model.s_floor = floor
+    s = model.inv_s()
+    s.backward()
+    learned = math.exp(10 * variance)
+    assert float(s.detach()) == pytest.approx(max(learned, floor), rel=1e-5)
+    assert float(model.variance.grad) == pytest.approx(10 * learned, rel=1e-5)
 
 
 @pytest.mark.parametrize("step", [0, 5, 10])
@@ -468,13 +489,14 @@ def test_deferred_shading_trains_the_sphere_to_its_exact_render(tmp_path):
         assert psnr(img, v.rgb.numpy()) > 28.0
 
 
-@pytest.mark.parametrize("occupancy_res, sparse_from, deferred", [(0, 0, False), (8, 0, False), (0, 24, False),
-                                                                 (8, 0, True)])
-def test_resume_continues_bit_for_bit(tmp_path, occupancy_res, sparse_from, deferred):
+@pytest.mark.parametrize("occupancy_res, sparse_from, deferred, s_final", [(0, 0, False, 0.0), (8, 0, False, 0.0),
+                                                                          (0, 24, False, 0.0), (8, 0, True, 0.0),
+                                                                          (0, 0, False, 1e4)])
+def test_resume_continues_bit_for_bit(tmp_path, occupancy_res, sparse_from, deferred, s_final):
     torch.set_num_threads(1)
     vs = scene.views(4, 12)
     bank = RayBank.from_views(vs)
-    cfg = _tiny_cfg(8, occ_every=2, occ_warmup=0.25)
+    cfg = _tiny_cfg(8, occ_every=2, occ_warmup=0.25, sharpness_final=s_final)    # 1e4: the floor holds s up
     cfg.render.occupancy_res = occupancy_res                       # hierarchical sampler / occupancy marching
     cfg.field.sparse_from = sparse_from                            # dense tables / the 24^3 level on RowAdam
     cfg.render.deferred_shading = deferred                         # radiance per sample / per ray
@@ -490,6 +512,9 @@ def test_resume_continues_bit_for_bit(tmp_path, occupancy_res, sparse_from, defe
     assert r.finished and r.step == 8
     a, b = full.model.state_dict(), resumed.model.state_dict()
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert torch.equal(full.model.inv_s(), resumed.model.inv_s())
+    if s_final:
+        assert float(resumed.model.inv_s()) == pytest.approx(s_final)            # the floor's final value
     strip = [{k: v for k, v in h.items() if k not in ("wall_s", "cpu_s")} for h in full.history]
     assert strip == [{k: v for k, v in h.items() if k not in ("wall_s", "cpu_s")} for h in resumed.history]
 
@@ -579,7 +604,8 @@ def test_the_hidden_area_term_without_its_sample_points_is_a_one_line_error(tmp_
 
 @pytest.mark.parametrize("key, value", [("color_norm", "l3"), ("lr_decay", "linear"), ("smooth_final_ratio", 0.0),
                                         ("normal_smooth_band", -0.1), ("hidden_area_weight", -1.0),
-                                        ("hidden_area_width", 0.0), ("hidden_area_grazing_deg", 90.0)])
+                                        ("hidden_area_width", 0.0), ("hidden_area_grazing_deg", 90.0),
+                                        ("sharpness_final", -1.0)])
 def test_an_unknown_loss_norm_or_decay_or_an_out_of_range_smoothness_option_is_a_one_line_error(tmp_path, key, value):
     with pytest.raises(LtraceError, match=f"{key} must be"):
         Trainer(_tiny_cfg(1, **{key: value}), RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path,

@@ -32,6 +32,8 @@ class TrainConfig:
     lr_decay: str = "cosine"                  # "cosine" (the paper) | "exp" (schedule.lr_factor)
     anneal_frac: float = 50.0 / 300.0          # NeuS: cos anneal over the first 50k of 300k
     init_variance: float = 0.3                # s = exp(10 * variance) at the start (NeuS: 0.3 -> s = 20)
+    sharpness_final: float = 0.0              # > 0: s is kept above a floor rising log-linearly from
+                                              # exp(10 init_variance) to this at the last step
     eikonal_weight: float = 0.1
     eikonal_random_points: int = 0            # extra uniform points in the box for the eikonal term
     mask_weight: float = 0.1

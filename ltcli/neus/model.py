@@ -19,7 +19,11 @@ class NeuSModel(nn.Module):
         self.field = field
         self.variance = nn.Parameter(torch.tensor(float(init_variance)))
         self.occupancy = occupancy
+        self.s_floor = 0.0          # lower bound on s the trainer's schedule sets (schedule.sharpness_floor)
 
     def inv_s(self) -> torch.Tensor:
-        """Scalar sharpness s (1/length units), clipped to [1e-6, 1e6]."""
-        return torch.exp(self.variance * 10.0).clamp(1e-6, 1e6)
+        """Scalar sharpness s (1/length units): ``exp(10 * variance)`` clipped to [1e-6, 1e6], raised
+        to ``s_floor`` where it is below. The raise carries no gradient, so the learned value keeps
+        following the loss beneath the floor (and takes over where it climbs past it)."""
+        s = torch.exp(self.variance * 10.0).clamp(1e-6, 1e6)
+        return s + (self.s_floor - s).clamp_min(0.0).detach()

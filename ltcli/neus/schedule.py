@@ -39,6 +39,14 @@ def smoothness_factor(step: int, total: int, final_ratio: float) -> float:
     return final_ratio ** min(1.0, step / max(total, 1))
 
 
+def sharpness_floor(step: int, total: int, start: float, final: float) -> float:
+    """Lower bound on the NeuS sharpness s at ``step`` of ``total``: ``start * (final / start) ** p``
+    with ``p = step / total`` (log-linear from ``start`` to ``final``); 0 when ``final`` is 0 (off)."""
+    if final <= 0:
+        return 0.0
+    return start * (final / start) ** min(1.0, step / max(total, 1))
+
+
 def cos_anneal_ratio(step: int, total: int, anneal_frac: float) -> float:
     """NeuS' cosine-annealing ratio: 0 -> 1 linearly over ``anneal_frac * total`` steps."""
     end = anneal_frac * total

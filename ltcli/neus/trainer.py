@@ -30,7 +30,7 @@ from ltcli.neus.renderer import render_rays
 from ltcli.neus.sampling import near_far_box
 from ltcli.metrics.image import psnr
 from ltcli.neus.report import save_curve_png, save_validation_png
-from ltcli.neus.schedule import LR_DECAYS, cos_anneal_ratio, lr_factor, smoothness_factor
+from ltcli.neus.schedule import LR_DECAYS, cos_anneal_ratio, lr_factor, sharpness_floor, smoothness_factor
 from ltcli.neus.views import RayBank, ViewRays, render_view
 
 CHECKPOINT = "checkpoint.pt"
@@ -96,6 +96,8 @@ class Trainer:
             raise LtraceError(f"smooth_final_ratio must be in (0, 1], got {cfg.smooth_final_ratio}")
         if cfg.normal_smooth_band < 0:
             raise LtraceError(f"normal_smooth_band must be >= 0, got {cfg.normal_smooth_band}")
+        if cfg.sharpness_final < 0:
+            raise LtraceError(f"sharpness_final must be >= 0 (0: off), got {cfg.sharpness_final}")
         if cfg.hidden_area_weight < 0:
             raise LtraceError(f"hidden_area_weight must be >= 0, got {cfg.hidden_area_weight}")
         if cfg.hidden_area_weight > 0 and cfg.eikonal_random_points <= 0:
@@ -124,6 +126,7 @@ class Trainer:
         self.camera_centres = camera_centres(self.train_rays.origins) if cfg.hidden_area_weight > 0 else None
         self.gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.step = 0
+        self._set_sharpness_floor()
         self.history: list[dict] = []
         self.best_val = -math.inf
         self.stale = 0
@@ -196,6 +199,13 @@ class Trainer:
         self.early_stopped, self.wall_s = bool(ck["early_stopped"]), float(ck["wall_s"])
         self.growth_val, self.growth_step = ck["growth_val"], ck.get("growth_step", self.step)
         self.cpu_s = float(ck["cpu_s"])
+        self._set_sharpness_floor()
+
+    def _set_sharpness_floor(self) -> None:
+        """The model's s floor for the current step (renders between steps use the same s)."""
+        cfg = self.cfg
+        self.model.s_floor = sharpness_floor(self.step, cfg.iters, math.exp(10.0 * cfg.init_variance),
+                                             cfg.sharpness_final)
 
     # ------------------------------------------------------------------ one step
     def train_step(self) -> dict[str, float]:
@@ -258,6 +268,7 @@ class Trainer:
         for o in self.optims:
             o.step()
         self.step += 1
+        self._set_sharpness_floor()
         if self.step % MOMENT_GUARD_EVERY == 0:
             for o in self.optims:
                 zero_vanishing_moments(o)
