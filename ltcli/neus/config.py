@@ -120,11 +120,16 @@ def preset(name: str) -> TrainConfig:
         # bench, 2000 steps, blocks / glossy / thin Chamfer 0.584 / 1.072 / 1.028 -> 0.559 / 0.745 / 0.932 %,
         # NC 0.916 / 0.920 / 0.961 -> 0.925 / 0.921 / 0.960 (glossy seed 1: 0.976 -> 0.767 %) (README
         # "Geometry", session 20)
+        # 8192 random box points (was 2048) for the eikonal, normal-band and least-area terms, the least-area
+        # weight 0.03 (was 0.01): geometry bench, 2000 steps, blocks / glossy / thin Chamfer 0.559 / 0.745 / 0.932
+        # -> 0.576 / 0.574 / 0.575 %, NC 0.925 / 0.921 / 0.960 -> 0.921 / 0.927 / 0.960, test PSNR -0.7 / -0.6
+        # / -0.15 dB (seed 1: 0.586 / 0.767 / 0.921 -> 0.596 / 0.660 / 0.540 %); ~1.08x the time per step
+        # (README "Geometry", session 21)
         return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
-                           anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=2048,
+                           anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=8192,
                            smooth_weight=0.015, smooth_final_ratio=0.3, normal_smooth_weight=0.01,
-                           normal_smooth_radius=0.02, normal_smooth_band=0.05, hidden_area_weight=0.01,
+                           normal_smooth_radius=0.02, normal_smooth_band=0.05, hidden_area_weight=0.03,
                            mask_weight=1.0, ckpt_every=100,
                            field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96)),
                            render=RenderConfig(n_samples=32, n_importance=32, up_sample_steps=2, sample_in_box=True,
