@@ -99,12 +99,15 @@ def test_sharpness_floor_rises_log_linearly_to_its_final_value():
 def test_the_sharpness_floor_raises_s_and_the_learned_value_keeps_its_gradient(variance, floor):
     """s = max(exp(10 v), floor); ds/dv = 10 exp(10 v) whether or not the floor holds s up."""
     model = NeuSModel(ExactSphere(), init_variance=variance)
-    model.s_floor = floor
+    model.s_floor.fill_(floor)
     s = model.inv_s()
     s.backward()
     learned = math.exp(10 * variance)
     assert float(s.detach()) == pytest.approx(max(learned, floor), rel=1e-5)
     assert float(model.variance.grad) == pytest.approx(10 * learned, rel=1e-5)
+    other = NeuSModel(ExactSphere(), init_variance=variance)
+    other.load_state_dict(model.state_dict())                  # a snapshot carries its floor
+    assert torch.equal(other.inv_s(), model.inv_s().detach())
 
 
 @pytest.mark.parametrize("step", [0, 5, 10])
@@ -605,7 +608,7 @@ def test_the_hidden_area_term_without_its_sample_points_is_a_one_line_error(tmp_
 @pytest.mark.parametrize("key, value", [("color_norm", "l3"), ("lr_decay", "linear"), ("smooth_final_ratio", 0.0),
                                         ("normal_smooth_band", -0.1), ("hidden_area_weight", -1.0),
                                         ("hidden_area_width", 0.0), ("hidden_area_grazing_deg", 90.0),
-                                        ("sharpness_final", -1.0)])
+                                        ("sharpness_final", -1.0), ("sharpness_final", 10.0)])
 def test_an_unknown_loss_norm_or_decay_or_an_out_of_range_smoothness_option_is_a_one_line_error(tmp_path, key, value):
     with pytest.raises(LtraceError, match=f"{key} must be"):
         Trainer(_tiny_cfg(1, **{key: value}), RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path,

@@ -11,7 +11,8 @@ from ltcli.neus.occupancy import OccupancyGrid
 
 class NeuSModel(nn.Module):
     """``field`` plus ``variance`` with ``s = exp(10 * variance)`` (NeuS' SingleVarianceNetwork),
-    and optionally the ``occupancy`` grid the marching sampler skips empty space with (its
+    raised to the buffer ``s_floor`` where it is below (the trainer's ``sharpness_final``
+    schedule; 0: off; part of the state, so checkpoints and snapshots carry it), and optionally the ``occupancy`` grid the marching sampler skips empty space with (its
     state is part of the model's, so checkpoints carry it)."""
 
     def __init__(self, field: SurfaceField, init_variance: float = 0.3, occupancy: OccupancyGrid | None = None) -> None:
@@ -19,7 +20,7 @@ class NeuSModel(nn.Module):
         self.field = field
         self.variance = nn.Parameter(torch.tensor(float(init_variance)))
         self.occupancy = occupancy
-        self.s_floor = 0.0          # lower bound on s the trainer's schedule sets (schedule.sharpness_floor)
+        self.register_buffer("s_floor", torch.zeros(()))   # lower bound on s (schedule.sharpness_floor)
 
     def inv_s(self) -> torch.Tensor:
         """Scalar sharpness s (1/length units): ``exp(10 * variance)`` clipped to [1e-6, 1e6], raised

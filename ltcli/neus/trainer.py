@@ -96,8 +96,10 @@ class Trainer:
             raise LtraceError(f"smooth_final_ratio must be in (0, 1], got {cfg.smooth_final_ratio}")
         if cfg.normal_smooth_band < 0:
             raise LtraceError(f"normal_smooth_band must be >= 0, got {cfg.normal_smooth_band}")
-        if cfg.sharpness_final < 0:
-            raise LtraceError(f"sharpness_final must be >= 0 (0: off), got {cfg.sharpness_final}")
+        if cfg.sharpness_final != 0 and not cfg.sharpness_final >= math.exp(10.0 * cfg.init_variance):
+            raise LtraceError(f"sharpness_final must be 0 (off) or at least the initial s "
+                              f"(exp(10 init_variance) = {math.exp(10.0 * cfg.init_variance):.4g}), "
+                              f"got {cfg.sharpness_final}")
         if cfg.hidden_area_weight < 0:
             raise LtraceError(f"hidden_area_weight must be >= 0, got {cfg.hidden_area_weight}")
         if cfg.hidden_area_weight > 0 and cfg.eikonal_random_points <= 0:
@@ -199,13 +201,12 @@ class Trainer:
         self.early_stopped, self.wall_s = bool(ck["early_stopped"]), float(ck["wall_s"])
         self.growth_val, self.growth_step = ck["growth_val"], ck.get("growth_step", self.step)
         self.cpu_s = float(ck["cpu_s"])
-        self._set_sharpness_floor()
 
     def _set_sharpness_floor(self) -> None:
         """The model's s floor for the current step (renders between steps use the same s)."""
         cfg = self.cfg
-        self.model.s_floor = sharpness_floor(self.step, cfg.iters, math.exp(10.0 * cfg.init_variance),
-                                             cfg.sharpness_final)
+        self.model.s_floor.fill_(sharpness_floor(self.step, cfg.iters, math.exp(10.0 * cfg.init_variance),
+                                                 cfg.sharpness_final))
 
     # ------------------------------------------------------------------ one step
     def train_step(self) -> dict[str, float]:
