@@ -124,7 +124,7 @@ def preset(name: str) -> TrainConfig:
         # weight 0.03 (was 0.01): geometry bench, 2000 steps, blocks / glossy / thin Chamfer 0.559 / 0.745 / 0.932
         # -> 0.576 / 0.574 / 0.575 %, NC 0.925 / 0.921 / 0.960 -> 0.921 / 0.927 / 0.960, test PSNR -0.7 / -0.6
         # / -0.15 dB (seed 1: 0.586 / 0.767 / 0.921 -> 0.596 / 0.660 / 0.540 %); ~1.08x the time per step
-        # (README "Geometry", session 21)
+        # late in a blocks fit, 1.6x the demo's fit time (README "Geometry", session 21)
         return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
                            anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=8192,
