@@ -12,8 +12,9 @@ from ltcli.neus.occupancy import OccupancyGrid
 class NeuSModel(nn.Module):
     """``field`` plus ``variance`` with ``s = exp(10 * variance)`` (NeuS' SingleVarianceNetwork),
     raised to the buffer ``s_floor`` where it is below (the trainer's ``sharpness_final``
-    schedule; 0: off; part of the state, so checkpoints and snapshots carry it), and optionally the ``occupancy`` grid the marching sampler skips empty space with (its
-    state is part of the model's, so checkpoints carry it)."""
+    schedule; 0: off; part of the state, so checkpoints and snapshots carry it), and optionally
+    the ``occupancy`` grid the marching sampler skips empty space with (its state is part of the
+    model's, so checkpoints carry it)."""
 
     def __init__(self, field: SurfaceField, init_variance: float = 0.3, occupancy: OccupancyGrid | None = None) -> None:
         super().__init__()
