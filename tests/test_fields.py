@@ -207,6 +207,27 @@ def test_grid_smoothness_closed_form_for_a_linear_level():
     assert float(field.smoothness(torch.Generator().manual_seed(0), n_cells=64).detach()) == pytest.approx((2 * a) ** 2, rel=1e-5)
 
 
+def test_second_order_grid_smoothness_is_zero_for_a_linear_level_and_closed_form_for_a_quadratic():
+    """Order 2 scores the slope change between neighbouring nodes: nothing for T = a * x, and for
+    T = a * x^2 (box [-1, 1], node spacing h = 2 / (R - 1)) the second difference 2 a h^2 times
+    R - 1 along x only, squared, on the whole level and on random nodes alike."""
+    from ltcli.fields.grid import GridField
+
+    res, a = 17, 0.3
+    field = GridField(torch.tensor([[-1.0] * 3, [1.0] * 3]), (res,), (8,))
+    x = torch.linspace(-1.0, 1.0, res, dtype=torch.float64).view(res, 1, 1).expand(res, res, res).reshape(-1, 1)
+    field.sdf_levels[0].data.copy_(a * x)
+    assert float(field.smoothness(order=2).detach()) == pytest.approx(0.0, abs=1e-10)
+    field.sdf_levels[0].data.copy_(a * x * x)
+    h = 2.0 / (res - 1)
+    expect = (2 * a * h * h * (res - 1)) ** 2
+    assert float(field.smoothness(order=2).detach()) == pytest.approx(expect, rel=1e-5)
+    assert float(field.smoothness(torch.Generator().manual_seed(0), n_cells=64, order=2).detach()) == \
+        pytest.approx(expect, rel=1e-5)
+    with pytest.raises(ValueError, match="order must be 1 or 2"):
+        field.smoothness(order=3)
+
+
 def test_grid_field_cubic_cells_shape_each_level_to_the_box():
     """A box 2 x 1 x 0.5 (world units): each level gets about (R - 1)^3 cells of equal edges, the
     field still starts as the sphere, and a linear level T = a . x scores the smoothness

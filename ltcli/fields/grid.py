@@ -195,27 +195,46 @@ class GridField(SurfaceField):
             return table[:, 0][i]
         return F.embedding(i, table, sparse=True)[:, 0]
 
-    def smoothness(self, generator: torch.Generator | None = None, n_cells: int = 1 << 15) -> torch.Tensor:
-        """Mean squared forward difference of the active SDF levels, in distance units per voxel,
-        estimated on ``n_cells`` random nodes per level (the whole level when it has fewer).
+    def smoothness(self, generator: torch.Generator | None = None, n_cells: int = 1 << 15, order: int = 1
+                   ) -> torch.Tensor:
+        """A prior on the active SDF levels, estimated on ``n_cells`` random nodes per level (the
+        whole level when it has fewer), with each level's differences scaled by its ``R - 1``
+        (comparable across levels).
 
-        A total-variation-like prior on the grids: keeps cells no ray constrains from going
-        noisy. Each level's differences are scaled by its resolution (so the penalty reads as a
-        gradient magnitude squared, comparable across levels)."""
+        ``order`` 1: the mean squared forward difference along each axis, in distance units per
+        unit of the box (a gradient magnitude squared). A total-variation-like prior: keeps cells
+        no ray constrains from going noisy, but also pays for any large-scale departure of the
+        levels from zero, so it pulls weakly constrained surface toward what they are a residual
+        over (the visual hull).
+
+        ``order`` 2: the mean squared central second difference ``v[i-1] - 2 v[i] + v[i+1]``
+        along each axis: the slope change from one node to the next, zero for a linear level. It
+        damps node-scale noise as ``order`` 1 does (4x as strongly for alternating values) while a
+        smooth departure of curvature ``k`` (per unit of the box squared) pays only
+        ``(k / (R - 1))^2``."""
+        if order not in (1, 2):
+            raise ValueError(f"smoothness order must be 1 or 2, got {order}")
+        lo = order - 1                                     # nodes before the first with a backward neighbour
         total = self.sdf_levels[0].new_zeros(())
         for level in range(int(self.n_active)):
             res, shape = self.sdf_resolutions[level], self.sdf_shapes[level]
             table = self.sdf_levels[level]
-            if math.prod(r - 1 for r in shape) <= n_cells:
-                i = torch.arange(table.shape[0], device=table.device).view(shape)[:-1, :-1, :-1].reshape(-1)
+            span = [r - 1 - lo for r in shape]             # nodes per axis with the neighbours the order needs
+            if math.prod(span) <= n_cells:
+                i = torch.arange(table.shape[0], device=table.device).view(shape)[lo:-1, lo:-1, lo:-1].reshape(-1)
             else:
-                # one draw over the longest axis' cells, scaled to each axis' (a cube: the draw itself)
-                cells = torch.tensor(shape, device=table.device) - 1
+                # one draw over the longest axis' span, scaled to each axis' (a cube: the draw itself)
+                cells = torch.tensor(span, device=table.device)
                 top = int(cells.max())
-                ijk = torch.randint(top, (n_cells, 3), generator=generator, device=table.device) * cells // top
+                ijk = lo + torch.randint(top, (n_cells, 3), generator=generator, device=table.device) * cells // top
                 i = (ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]
             v = self._rows(table, res, i)
             steps = (shape[1] * shape[2], shape[2], 1)
-            total = total + sum(((self._rows(table, res, i + step) - v) * (r - 1)).square().mean()
-                                for step, r in zip(steps, shape))
+            terms = []
+            for step, r in zip(steps, shape):
+                d = self._rows(table, res, i + step) - v
+                if order == 2:
+                    d = d - (v - self._rows(table, res, i - step))
+                terms.append((d * (r - 1)).square().mean())
+            total = total + sum(terms)
         return total

@@ -38,6 +38,7 @@ class TrainConfig:
     eikonal_random_points: int = 0            # extra uniform points in the box for the eikonal term
     mask_weight: float = 0.1
     smooth_weight: float = 0.0                # grid smoothness prior (grid fields only)
+    smooth_order: int = 1                     # ... its differences: 1 (gradient) | 2 (slope change; GridField.smoothness)
     normal_smooth_weight: float = 0.0         # surface normal smoothness at the rendered surface points (and
                                               # the projected ones of normal_smooth_band)
     normal_smooth_radius: float = 0.01        # ... offset std of its point pairs (world units)

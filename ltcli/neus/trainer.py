@@ -100,6 +100,8 @@ class Trainer:
             raise LtraceError(f"sharpness_final must be 0 (off) or at least the initial s "
                               f"(exp(10 init_variance) = {math.exp(10.0 * cfg.init_variance):.4g}), "
                               f"got {cfg.sharpness_final}")
+        if cfg.smooth_order not in (1, 2):
+            raise LtraceError(f"smooth_order must be 1 or 2, got {cfg.smooth_order}")
         if cfg.hidden_area_weight < 0:
             raise LtraceError(f"hidden_area_weight must be >= 0, got {cfg.hidden_area_weight}")
         if cfg.hidden_area_weight > 0 and cfg.eikonal_random_points <= 0:
@@ -255,7 +257,7 @@ class Trainer:
             loss = loss + cfg.mask_weight * mask_loss
             terms["mask"] = float(mask_loss.detach())
         if cfg.smooth_weight > 0 and hasattr(self.model.field, "smoothness"):
-            sm = self.model.field.smoothness(self.gen)
+            sm = self.model.field.smoothness(self.gen, order=cfg.smooth_order)
             loss = loss + smoothness_factor(self.step, cfg.iters, cfg.smooth_final_ratio) * cfg.smooth_weight * sm
             terms["smooth"] = float(sm.detach())
         if cfg.normal_smooth_weight > 0:
