@@ -38,7 +38,7 @@ class TrainConfig:
     eikonal_random_points: int = 0            # extra uniform points in the box for the eikonal term
     mask_weight: float = 0.1
     smooth_weight: float = 0.0                # grid smoothness prior (grid fields only)
-    smooth_order: int = 1                     # ... its differences: 1 (gradient) | 2 (slope change; GridField.smoothness)
+    smooth_order: int = 1                     # ... on differences of order 1 (gradient) | 2 (slope change)
     normal_smooth_weight: float = 0.0         # surface normal smoothness at the rendered surface points (and
                                               # the projected ones of normal_smooth_band)
     normal_smooth_radius: float = 0.01        # ... offset std of its point pairs (world units)
@@ -126,11 +126,17 @@ def preset(name: str) -> TrainConfig:
         # -> 0.576 / 0.574 / 0.575 %, NC 0.925 / 0.921 / 0.960 -> 0.921 / 0.927 / 0.960, test PSNR -0.7 / -0.6
         # / -0.15 dB (seed 1: 0.586 / 0.767 / 0.921 -> 0.596 / 0.660 / 0.540 %); ~1.08x the time per step
         # late in a blocks fit, 1.6x the demo's fit time (README "Geometry", session 21)
+        # the grid prior on second differences (smooth_order 2: the slope change between nodes, which a
+        # smooth departure from the visual hull does not pay) and the least-area weight back at 0.01 (was
+        # first differences, 0.03): geometry bench, 2000 steps, seeds 0 / 1, blocks Chamfer 0.644 / 0.594 ->
+        # 0.548 / 0.522 %, glossy 0.656 / 0.601 -> 0.525 / 0.552 %, thin 0.597 / 0.570 -> 0.618 / 0.554 %,
+        # NC +0.003 to +0.010, observed Chamfer +1 to -23 %, test PSNR +0.2 to +1.0 dB (README "Geometry",
+        # session 23)
         return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
                            anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=8192,
-                           smooth_weight=0.015, smooth_final_ratio=0.3, normal_smooth_weight=0.01,
-                           normal_smooth_radius=0.02, normal_smooth_band=0.05, hidden_area_weight=0.03,
+                           smooth_weight=0.015, smooth_order=2, smooth_final_ratio=0.3, normal_smooth_weight=0.01,
+                           normal_smooth_radius=0.02, normal_smooth_band=0.05, hidden_area_weight=0.01,
                            mask_weight=1.0, ckpt_every=100,
                            field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96)),
                            render=RenderConfig(n_samples=32, n_importance=32, up_sample_steps=2, sample_in_box=True,
