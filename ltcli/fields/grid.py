@@ -214,7 +214,7 @@ class GridField(SurfaceField):
         ``(k / (R - 1))^2``."""
         if order not in (1, 2):
             raise ValueError(f"smoothness order must be 1 or 2, got {order}")
-        lo = order - 1                                     # nodes before the first with a backward neighbour
+        lo = order - 1                                     # leading nodes per axis without the backward neighbour
         total = self.sdf_levels[0].new_zeros(())
         for level in range(int(self.n_active)):
             res, shape = self.sdf_resolutions[level], self.sdf_shapes[level]
