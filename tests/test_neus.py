@@ -21,7 +21,7 @@ from ltcli.neus.renderer import RenderConfig, render_rays
 from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
 from ltcli.neus.model import NeuSModel
 from ltcli.neus.schedule import cos_anneal_ratio, lr_factor, sharpness_floor, smoothness_factor
-from ltcli.neus.trainer import Trainer
+from ltcli.neus.trainer import Trainer, mask_loss
 from ltcli.neus.views import RayBank, render_view
 
 
@@ -599,6 +599,20 @@ def test_color_norm_l2_descends_to_the_mean_and_l1_to_the_median(masked):
     assert float(err.grad.abs().mean()) == pytest.approx(1.0 / err.numel())
 
 
+@pytest.mark.parametrize("opaque", [0.99, 0.999])
+def test_the_mask_loss_pulls_no_ray_past_its_opaque_level(opaque):
+    """Binary cross-entropy -log(p) for covered rays (-log(1 - p) for background ones), with p
+    clamped to [1e-3, opaque]: no gradient for rays more opaque than ``opaque``."""
+    w = torch.tensor([0.5, 0.98, 0.995, 0.9995, 0.2], dtype=torch.float64, requires_grad=True)
+    a = torch.tensor([1.0, 1.0, 1.0, 1.0, 0.0], dtype=torch.float64)
+    loss = mask_loss(w, a, opaque)
+    p = w.detach().clamp(1e-3, opaque)
+    want = torch.cat([-torch.log(p[:4]), -torch.log(1 - p[4:])]).mean()
+    assert float(loss) == pytest.approx(float(want), rel=1e-9)
+    loss.backward()
+    assert (w.grad != 0).tolist() == [True, True, 0.995 < opaque, False, True]
+
+
 def test_the_hidden_area_term_without_its_sample_points_is_a_one_line_error(tmp_path):
     with pytest.raises(LtraceError, match="needs eikonal_random_points > 0"):
         Trainer(_tiny_cfg(1, hidden_area_weight=0.01, eikonal_random_points=0),
@@ -609,7 +623,7 @@ def test_the_hidden_area_term_without_its_sample_points_is_a_one_line_error(tmp_
                                         ("normal_smooth_band", -0.1), ("hidden_area_weight", -1.0),
                                         ("hidden_area_width", 0.0), ("hidden_area_grazing_deg", 90.0),
                                         ("sharpness_final", -1.0), ("sharpness_final", 10.0),
-                                        ("smooth_order", 3)])
+                                        ("smooth_order", 3), ("mask_opaque", 1.0)])
 def test_an_unknown_loss_norm_or_decay_or_an_out_of_range_smoothness_option_is_a_one_line_error(tmp_path, key, value):
     with pytest.raises(LtraceError, match=f"{key} must be"):
         Trainer(_tiny_cfg(1, **{key: value}), RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path,

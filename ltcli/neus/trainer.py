@@ -66,6 +66,15 @@ def color_error_loss(err: torch.Tensor, weight: torch.Tensor | None, norm: str) 
     return l1 if norm == "l1" else mean(err.square()) / (2.0 * l1.detach().clamp_min(1e-8))
 
 
+def mask_loss(weight_sum: torch.Tensor, alpha: torch.Tensor, opaque: float) -> torch.Tensor:
+    """Binary cross-entropy of the rendered opacities ``weight_sum`` (R,) against the mask values
+    ``alpha`` (R,), with the opacities clamped to [1e-3, ``opaque``]: a ray at least ``opaque``
+    opaque counts as fully covered and pulls on nothing. NeuS lets ``sigmoid(-s h)`` of the light
+    through a solid whose SDF falls to ``-h`` along the ray, so a mask loss demanding more opacity
+    thickens thin parts until ``s h`` reaches ``ln(1 / (1 - opaque))`` (6.9 at 0.999)."""
+    return F.binary_cross_entropy(weight_sum.clamp(1e-3, opaque), alpha.clamp(0, 1))
+
+
 def _atomic_torch_save(obj: dict, path: Path) -> None:
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     torch.save(obj, tmp)
@@ -110,6 +119,8 @@ class Trainer:
             raise LtraceError(f"hidden_area_width must be > 0, got {cfg.hidden_area_width}")
         if not 0.0 <= cfg.hidden_area_grazing_deg < 90.0:
             raise LtraceError(f"hidden_area_grazing_deg must be in [0, 90), got {cfg.hidden_area_grazing_deg}")
+        if not 0.5 < cfg.mask_opaque < 1.0:
+            raise LtraceError(f"mask_opaque must be in (0.5, 1), got {cfg.mask_opaque}")
         if cfg.lr_decay not in LR_DECAYS:
             raise LtraceError(f"lr_decay must be one of {', '.join(LR_DECAYS)}, got '{cfg.lr_decay}'")
         self.cfg = cfg
@@ -253,9 +264,9 @@ class Trainer:
             loss = loss + cfg.hidden_area_weight * area
             terms["hidden_area"] = float(area.detach())
         if cfg.mask_weight > 0:
-            mask_loss = F.binary_cross_entropy(out["weight_sum"].clamp(1e-3, 1 - 1e-3), alpha.clamp(0, 1))
-            loss = loss + cfg.mask_weight * mask_loss
-            terms["mask"] = float(mask_loss.detach())
+            m_loss = mask_loss(out["weight_sum"], alpha, cfg.mask_opaque)
+            loss = loss + cfg.mask_weight * m_loss
+            terms["mask"] = float(m_loss.detach())
         if cfg.smooth_weight > 0 and hasattr(self.model.field, "smoothness"):
             sm = self.model.field.smoothness(self.gen, order=cfg.smooth_order)
             loss = loss + smoothness_factor(self.step, cfg.iters, cfg.smooth_final_ratio) * cfg.smooth_weight * sm
