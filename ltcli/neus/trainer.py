@@ -71,7 +71,7 @@ def mask_loss(weight_sum: torch.Tensor, alpha: torch.Tensor, opaque: float) -> t
     ``alpha`` (R,), with the opacities clamped to [1e-3, ``opaque``]: a ray at least ``opaque``
     opaque counts as fully covered and pulls on nothing. NeuS lets ``sigmoid(-s h)`` of the light
     through a solid whose SDF falls to ``-h`` along the ray, so a mask loss demanding more opacity
-    thickens thin parts until ``s h`` reaches ``ln(1 / (1 - opaque))`` (6.9 at 0.999)."""
+    thickens thin parts until ``s h`` reaches ``ln(opaque / (1 - opaque))`` (6.9 at 0.999)."""
     return F.binary_cross_entropy(weight_sum.clamp(1e-3, opaque), alpha.clamp(0, 1))
 
 
