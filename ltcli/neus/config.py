@@ -133,12 +133,16 @@ def preset(name: str) -> TrainConfig:
         # 0.548 / 0.522 %, glossy 0.656 / 0.601 -> 0.525 / 0.552 %, thin 0.597 / 0.570 -> 0.618 / 0.554 %,
         # NC +0.003 to +0.010, observed Chamfer +1 to -23 %, test PSNR +0.2 to +1.0 dB (README "Geometry",
         # session 23)
+        # the mask loss takes rays of at least 0.99 opacity as covered (mask_opaque 0.99, was 0.999, which thickens
+        # thin parts until s h = ln 999) and the least-area weight 0.005 (was 0.01): geometry bench, 2000 steps,
+        # seed 0, blocks / glossy / thin Chamfer 0.548 / 0.525 / 0.618 -> 0.494 / 0.530 / 0.449 %, NC 0.930 / 0.934
+        # / 0.969 -> 0.930 / 0.928 / 0.971, observed Chamfer -3 / -7 / -18 % (README "Geometry", session 24)
         return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
                            anneal_frac=0.1, eikonal_weight=0.1, eikonal_random_points=8192,
                            smooth_weight=0.015, smooth_order=2, smooth_final_ratio=0.3, normal_smooth_weight=0.01,
-                           normal_smooth_radius=0.02, normal_smooth_band=0.05, hidden_area_weight=0.01,
-                           mask_weight=1.0, ckpt_every=100,
+                           normal_smooth_radius=0.02, normal_smooth_band=0.05, hidden_area_weight=0.005,
+                           mask_weight=1.0, mask_opaque=0.99, ckpt_every=100,
                            field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96)),
                            render=RenderConfig(n_samples=32, n_importance=32, up_sample_steps=2, sample_in_box=True,
                                                min_shade_weight=1e-4))
