@@ -21,7 +21,7 @@ from ltcli.neus.renderer import RenderConfig, render_rays
 from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
 from ltcli.neus.model import NeuSModel
 from ltcli.neus.schedule import cos_anneal_ratio, lr_factor, sharpness_floor, smoothness_factor
-from ltcli.neus.trainer import Trainer, mask_loss
+from ltcli.neus.trainer import MAX_MASK_OPAQUE, Trainer, mask_loss, mask_opaque_level
 from ltcli.neus.views import RayBank, render_view
 
 
@@ -608,9 +608,51 @@ def test_the_mask_loss_pulls_no_ray_past_its_opaque_level(opaque):
     loss = mask_loss(w, a, opaque)
     p = w.detach().clamp(1e-3, opaque)
     want = torch.cat([-torch.log(p[:4]), -torch.log(1 - p[4:])]).mean()
-    assert float(loss) == pytest.approx(float(want), rel=1e-9)
+    assert float(loss.detach()) == pytest.approx(float(want), rel=1e-9)
     loss.backward()
     assert (w.grad != 0).tolist() == [True, True, 0.995 < opaque, False, True]
+
+
+def test_the_mask_level_for_a_half_thickness_is_the_opacity_neus_renders_through_it():
+    """A ray across a slab |z| < h meets an SDF minimum of -h; the renderer's opacity there is the
+    level mask_opaque_level gives that half thickness, at normal and oblique incidence."""
+
+    class Slab(ExactSphere):
+        def __init__(self, h):
+            super().__init__()
+            self.h = h
+
+        def sdf_and_features(self, x):
+            return x[:, 2].abs() - self.h, x.new_zeros(len(x), 0)
+
+        def sdf_gradient(self, x, *, create_graph):
+            n = torch.zeros_like(x)
+            n[:, 2] = torch.where(x[:, 2] >= 0, 1.0, -1.0)
+            return x[:, 2].abs() - self.h, n, x.new_zeros(len(x), 0)
+
+    s = 60.0
+    o = torch.tensor([[0.0, 0.0, -0.8], [-0.4, 0.0, -0.7]])
+    d = torch.nn.functional.normalize(-o, dim=-1)
+    for h in (0.02, 0.05):
+        out = render_rays(Slab(h), torch.tensor(s), o, d, torch.ones(3), RenderConfig(64, 64, 4, bound_radius=1.0))
+        want = 1 / (1 + math.exp(-s * h))
+        assert mask_opaque_level(s, h) == pytest.approx(want)
+        # within the discrete estimator's error on the section holding the kink (+-0.005 with the sampling)
+        assert torch.allclose(out["weight_sum"], torch.full((2,), want), atol=1e-2)
+    assert mask_opaque_level(1e4, 0.1) == MAX_MASK_OPAQUE
+
+
+def test_the_trainer_sets_the_mask_level_from_s_and_the_half_thickness(tmp_path, monkeypatch):
+    import ltcli.neus.trainer as trainer_mod
+
+    levels = []
+    real = trainer_mod.mask_loss
+    monkeypatch.setattr(trainer_mod, "mask_loss", lambda w, a, opaque: levels.append(opaque) or real(w, a, opaque))
+    tr = Trainer(_tiny_cfg(1, mask_half_thickness=0.03), RayBank.from_views(scene.views(2, 8)), [], scene.WHITE,
+                 tmp_path, progress=False)
+    s = float(tr.model.inv_s().detach())
+    tr.train_step()
+    assert levels == [pytest.approx(mask_opaque_level(s, 0.03))] and levels[0] < 0.999
 
 
 def test_the_hidden_area_term_without_its_sample_points_is_a_one_line_error(tmp_path):
@@ -623,7 +665,8 @@ def test_the_hidden_area_term_without_its_sample_points_is_a_one_line_error(tmp_
                                         ("normal_smooth_band", -0.1), ("hidden_area_weight", -1.0),
                                         ("hidden_area_width", 0.0), ("hidden_area_grazing_deg", 90.0),
                                         ("sharpness_final", -1.0), ("sharpness_final", 10.0),
-                                        ("smooth_order", 3), ("mask_opaque", 1.0)])
+                                        ("smooth_order", 3), ("mask_opaque", 1.0),
+                                        ("mask_half_thickness", -0.01)])
 def test_an_unknown_loss_norm_or_decay_or_an_out_of_range_smoothness_option_is_a_one_line_error(tmp_path, key, value):
     with pytest.raises(LtraceError, match=f"{key} must be"):
         Trainer(_tiny_cfg(1, **{key: value}), RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path,

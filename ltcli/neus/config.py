@@ -38,6 +38,8 @@ class TrainConfig:
     eikonal_random_points: int = 0            # extra uniform points in the box for the eikonal term
     mask_weight: float = 0.1
     mask_opaque: float = 0.999                # the mask loss takes opacities above this as this (no gradient)
+    mask_half_thickness: float = 0.0          # > 0: ... above sigmoid(s h) instead, h this (world units): a
+                                              # covered ray counts once its SDF reaches -h, whatever s is
     smooth_weight: float = 0.0                # grid smoothness prior (grid fields only)
     smooth_order: int = 1                     # ... on differences of order 1 (gradient) | 2 (slope change)
     normal_smooth_weight: float = 0.0         # surface normal smoothness at the rendered surface points (and

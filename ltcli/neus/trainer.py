@@ -75,6 +75,17 @@ def mask_loss(weight_sum: torch.Tensor, alpha: torch.Tensor, opaque: float) -> t
     return F.binary_cross_entropy(weight_sum.clamp(1e-3, opaque), alpha.clamp(0, 1))
 
 
+MAX_MASK_OPAQUE = 0.9999       # mask_opaque_level's cap (the cross-entropy stays finite)
+
+
+def mask_opaque_level(inv_s: float, half_thickness: float) -> float:
+    """The opacity ``sigmoid(s h)`` (capped at ``MAX_MASK_OPAQUE``) that NeuS gives a ray whose SDF
+    falls to ``-h`` (``h = half_thickness``, world units) at sharpness ``s = inv_s``: as the
+    :func:`mask_loss` level, the mask term stops thickening a solid at half thickness ``h``
+    whatever ``s`` the fit has learned (a fixed level stops it at ``h = ln(opaque / (1 - opaque)) / s``)."""
+    return min(1.0 / (1.0 + math.exp(-inv_s * half_thickness)), MAX_MASK_OPAQUE)
+
+
 def _atomic_torch_save(obj: dict, path: Path) -> None:
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     torch.save(obj, tmp)
@@ -119,6 +130,8 @@ class Trainer:
             raise LtraceError(f"hidden_area_width must be > 0, got {cfg.hidden_area_width}")
         if not 0.0 <= cfg.hidden_area_grazing_deg < 90.0:
             raise LtraceError(f"hidden_area_grazing_deg must be in [0, 90), got {cfg.hidden_area_grazing_deg}")
+        if cfg.mask_half_thickness < 0:
+            raise LtraceError(f"mask_half_thickness must be >= 0, got {cfg.mask_half_thickness}")
         if not 0.5 < cfg.mask_opaque < 1.0:
             raise LtraceError(f"mask_opaque must be in (0.5, 1), got {cfg.mask_opaque}")
         if cfg.lr_decay not in LR_DECAYS:
@@ -264,7 +277,9 @@ class Trainer:
             loss = loss + cfg.hidden_area_weight * area
             terms["hidden_area"] = float(area.detach())
         if cfg.mask_weight > 0:
-            m_loss = mask_loss(out["weight_sum"], alpha, cfg.mask_opaque)
+            opaque = (cfg.mask_opaque if cfg.mask_half_thickness == 0 else
+                      mask_opaque_level(float(self.model.inv_s().detach()), cfg.mask_half_thickness))
+            m_loss = mask_loss(out["weight_sum"], alpha, opaque)
             loss = loss + cfg.mask_weight * m_loss
             terms["mask"] = float(m_loss.detach())
         if cfg.smooth_weight > 0 and hasattr(self.model.field, "smoothness"):
