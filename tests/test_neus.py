@@ -517,7 +517,7 @@ def test_resume_continues_bit_for_bit(tmp_path, occupancy_res, sparse_from, defe
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert torch.equal(full.model.inv_s(), resumed.model.inv_s())
     if s_final:
-        assert float(resumed.model.inv_s().detach()) == pytest.approx(s_final)            # the floor's final value
+        assert float(resumed.model.inv_s().detach()) == pytest.approx(s_final)    # the floor's final value
     strip = [{k: v for k, v in h.items() if k not in ("wall_s", "cpu_s")} for h in full.history]
     assert strip == [{k: v for k, v in h.items() if k not in ("wall_s", "cpu_s")} for h in resumed.history]
 
