@@ -144,13 +144,17 @@ def preset(name: str) -> TrainConfig:
         # sagged thin's plate: 0.578 %): geometry bench, 2000 steps, seeds 0 / 1, blocks Chamfer 0.494 / 0.515 ->
         # 0.431 / 0.468 %, glossy 0.530 / 0.536 -> 0.504 / 0.497 %, thin 0.449 / 0.484 -> 0.445 / 0.446 %, NC +0.001 to
         # +0.012, test PSNR +0.04 to +0.66 dB (README "Geometry", session 25)
+        # cubic voxels (field.cubic_cells, levels shaped to the box; lego's since session 14): geometry bench, 2000
+        # steps, seed 0, blocks / glossy / thin Chamfer 0.431 / 0.504 / 0.445 -> 0.410 / 0.504 / 0.435 %, NC 0.936 /
+        # 0.938 / 0.973 -> 0.939 / 0.946 / 0.971 (README "Geometry", session 26)
         return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
                            anneal_frac=0.1, eikonal_weight=0.03, eikonal_random_points=8192,
                            smooth_weight=0.015, smooth_order=2, smooth_final_ratio=0.3, normal_smooth_weight=0.01,
                            normal_smooth_radius=0.02, normal_smooth_band=0.05, hidden_area_weight=0.005,
                            mask_weight=1.0, mask_half_thickness=0.022, ckpt_every=100,
-                           field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96)),
+                           field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96),
+                                             cubic_cells=True),
                            render=RenderConfig(n_samples=32, n_importance=32, up_sample_steps=2, sample_in_box=True,
                                                min_shade_weight=1e-4))
     if name == "paper":
