@@ -146,7 +146,8 @@ def preset(name: str) -> TrainConfig:
         # +0.012, test PSNR +0.04 to +0.66 dB (README "Geometry", session 25)
         # cubic voxels (field.cubic_cells, levels shaped to the box; lego's since session 14): geometry bench, 2000
         # steps, seed 0, blocks / glossy / thin Chamfer 0.431 / 0.504 / 0.445 -> 0.410 / 0.504 / 0.435 %, NC 0.936 /
-        # 0.938 / 0.973 -> 0.939 / 0.946 / 0.971 (README "Geometry", session 26)
+        # 0.938 / 0.973 -> 0.939 / 0.946 / 0.971 (seed 1: Chamfer 0.468 / 0.497 / 0.446 -> 0.411 / 0.522 / 0.424 %, NC
+        # 0.936 / 0.941 / 0.972 -> 0.938 / 0.945 / 0.972) (README "Geometry", session 26)
         return TrainConfig(preset="fast", iters=2000, batch_rays=1024, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
                            anneal_frac=0.1, eikonal_weight=0.03, eikonal_random_points=8192,
