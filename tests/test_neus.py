@@ -15,8 +15,8 @@ from ltcli.metrics.image import psnr
 from ltcli.neus.config import TrainConfig, preset
 from ltcli.neus.hitpoints import render_hits
 from ltcli.neus.occupancy import OccupancyGrid
-from ltcli.neus.regularizers import (camera_centres, facing_no_camera, hidden_area, normal_smoothness, projected_points,
-                                     surface_points)
+from ltcli.neus.regularizers import (NORMAL_L1_EPS, camera_centres, facing_no_camera, hidden_area, normal_smoothness,
+                                     projected_points, surface_points)
 from ltcli.neus.renderer import RenderConfig, render_rays
 from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
 from ltcli.neus.model import NeuSModel
@@ -242,13 +242,43 @@ def test_normal_smoothness_is_the_curvature_of_the_sphere_and_zero_on_a_plane():
     pts = torch.nn.functional.normalize(torch.randn(40000, 3, generator=gen), dim=-1) * r
     value = float(normal_smoothness(ExactSphere(r), pts, sigma, gen))
     assert value == pytest.approx(2 * sigma ** 2 / r ** 2, rel=0.03)
+    # the "l1" norm: the mean length of the normal difference, E|tangential offset| / r, less the
+    # Charbonnier epsilon (sqrt(d^2 + eps^2) - eps = d - eps + O(eps^2 / d))
+    l1 = float(normal_smoothness(ExactSphere(r), pts, sigma, gen, norm="l1"))
+    assert l1 == pytest.approx(math.sqrt(math.pi / 2) * sigma / r - NORMAL_L1_EPS, rel=0.03)
 
     class Plane(ExactSphere):
         def sdf_gradient(self, x, *, create_graph):
             return x[:, 2], torch.tensor([0.0, 0.0, 2.0]).expand(len(x), 3), x.new_zeros(len(x), 0)
 
     assert float(normal_smoothness(Plane(), pts, sigma, gen)) == pytest.approx(0.0, abs=1e-12)
+    assert float(normal_smoothness(Plane(), pts, sigma, gen, norm="l1")) == pytest.approx(0.0, abs=1e-12)
     assert float(normal_smoothness(Plane(), pts[:0], sigma, gen)) == 0.0
+
+
+def test_the_l1_normal_term_pays_least_for_a_sharp_crease_where_the_square_pays_most():
+    """A 90-degree crease along y: normals tilted by +-45 deg, switching at x = 0 (sharp) or
+    turning linearly over |x| < w (rounded). The square's cost falls as w grows; the length's
+    cost rises (2 sin(angle / 2) is concave in the angle)."""
+
+    class Crease(ExactSphere):
+        def __init__(self, w):
+            super().__init__()
+            self.w = w
+
+        def sdf_gradient(self, x, *, create_graph):
+            t = torch.sign(x[:, 0]) if self.w == 0 else (x[:, 0] / self.w).clamp(-1.0, 1.0)
+            phi = math.radians(45.0) * t
+            g = torch.stack([-torch.sin(phi), torch.zeros_like(phi), torch.cos(phi)], -1)
+            return x[:, 2], g, x.new_zeros(len(x), 0)
+
+    gen = torch.Generator().manual_seed(0)
+    pts = torch.zeros(100000, 3)
+    pts[:, 0] = (torch.rand(100000, generator=gen) * 2 - 1) * 0.2
+    cost = {norm: [float(normal_smoothness(Crease(w), pts, 0.02, torch.Generator().manual_seed(1), norm=norm))
+                   for w in (0.0, 0.02, 0.08)] for norm in ("l2", "l1")}
+    assert cost["l2"][0] > 1.5 * cost["l2"][1] > 1.5 * 1.5 * cost["l2"][2]
+    assert cost["l1"][0] < 0.97 * cost["l1"][1] and cost["l1"][1] < cost["l1"][2]
 
 
 def test_projected_points_land_on_the_plane_and_the_sphere_within_the_band():
@@ -343,6 +373,22 @@ def test_hidden_area_is_the_area_of_the_sphere_no_camera_faces():
     assert whole == pytest.approx(math.pi, rel=0.02)
     steep = float(hidden_area(x, 3.0 * sdf, 3.0 * grad, torch.zeros(1, 3, dtype=torch.float64), 0.03, 8.0))
     assert steep == pytest.approx(whole, rel=0.02)                          # coarea: steepness does not count
+
+
+def test_hidden_area_of_a_thin_slab_is_biased_low_unless_the_inner_kernel_is_narrow():
+    """Exact SDF of the slab |z| <= T / 2 (T = 0.06) in the box [-1, 1]^3, one camera above it:
+    its underside (area 4) faces no camera. The symmetric kernel of width 0.02 counts the inner
+    level sets only down to the mid-plane: 4 Phi(T / (2 width)) = 3.733. A 0.004 inner width
+    brings the estimate back to the area."""
+    gen = torch.Generator().manual_seed(2)
+    x = torch.rand(2_000_000, 3, generator=gen, dtype=torch.float64) * 2 - 1
+    sdf = x[:, 2].abs() - 0.03
+    grad = torch.zeros_like(x)
+    grad[:, 2] = torch.sign(x[:, 2])
+    cam = torch.tensor([[0.0, 0.0, 30.0]], dtype=torch.float64)
+    phi = 0.5 * (1 + math.erf(1.5 / math.sqrt(2)))
+    assert float(hidden_area(x, sdf, grad, cam, 0.02, 8.0)) == pytest.approx(4 * phi, rel=0.015)
+    assert float(hidden_area(x, sdf, grad, cam, 0.02, 8.0, inner_width=0.004)) == pytest.approx(4.0, rel=0.015)
 
 
 def test_hidden_area_descent_lifts_the_underside_and_keeps_the_seen_top():

@@ -45,6 +45,7 @@ class TrainConfig:
     normal_smooth_weight: float = 0.0         # surface normal smoothness at the rendered surface points (and
                                               # the projected ones of normal_smooth_band)
     normal_smooth_radius: float = 0.01        # ... offset std of its point pairs (world units)
+    normal_smooth_norm: str = "l2"            # ... on the squared normal difference "l2" | its length "l1"
     smooth_final_ratio: float = 1.0           # smooth_weight falls log-linearly to this fraction of it
     normal_smooth_band: float = 0.0           # > 0: the eikonal term's random box points within this SDF
                                               # distance, projected onto the surface, join the normal term's
@@ -52,6 +53,7 @@ class TrainConfig:
     hidden_area_weight: float = 0.0           # weight of the area of the surface no training camera faces
                                               # (regularizers.hidden_area; needs eikonal_random_points > 0)
     hidden_area_width: float = 0.02           # ... its band's Gaussian std (world units)
+    hidden_area_inner_width: float = 0.0      # ... > 0: that std inside the surface instead (thin parts)
     hidden_area_grazing_deg: float = 0.0      # ... cameras at most this far above the surface's tangent
                                               # plane do not count as facing it
     color_loss_on: str = "all"                # "all" pixels (composited on the background) | "mask"

@@ -30,11 +30,20 @@ def projected_points(x: torch.Tensor, sdf: torch.Tensor, grad: torch.Tensor, ban
     return x.detach()[keep] - (sdf.detach()[keep] / g.square().sum(-1).clamp_min(1e-12))[:, None] * g
 
 
+NORMAL_L1_EPS = 1e-3    # Charbonnier epsilon of the "l1" normal term (a smooth |d| at d = 0)
+
+
 def normal_smoothness(field: SurfaceField, points: torch.Tensor, radius: float,
-                      generator: torch.Generator | None = None) -> torch.Tensor:
+                      generator: torch.Generator | None = None, norm: str = "l2") -> torch.Tensor:
     """Mean squared difference of the unit SDF normals at ``points`` (K, 3) and at the points
     moved by an isotropic Gaussian offset of standard deviation ``radius`` (world units), in
     [0, 4] (UNISURF's surface smoothness term, Oechsle et al. 2021).
+
+    ``norm`` "l1": the mean length of the difference instead (``sqrt(d^2 + eps^2) - eps``,
+    in [0, 2]), a total variation of the normals. Across a crease the square pays less the wider
+    the edge is rounded, the length (``2 sin(angle / 2)``, concave in the angle) pays least for
+    a sharp edge, so it smooths noise without pulling creases round (test). On a sphere it is
+    ``sqrt(pi / 2) radius / R`` to first order (the mean length of the tangential offset over ``R``).
 
     Unlike a smoothness prior on the field's parameters, it penalizes only the curvature of the
     total SDF near the surface, so it does not pull the surface toward whatever the parameters
@@ -46,7 +55,10 @@ def normal_smoothness(field: SurfaceField, points: torch.Tensor, radius: float,
     _, g, _ = field.sdf_gradient(torch.cat([points, points + jitter]), create_graph=True)
     n = g / g.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     a, b = n.chunk(2)
-    return (a - b).square().sum(-1).mean()
+    d2 = (a - b).square().sum(-1)
+    if norm == "l1":
+        return ((d2 + NORMAL_L1_EPS ** 2).sqrt() - NORMAL_L1_EPS).mean()
+    return d2.mean()
 
 
 MAX_CENTRES = 1024      # camera centres the facing test compares with (evenly spaced beyond that)
@@ -77,7 +89,7 @@ def facing_no_camera(x: torch.Tensor, grad: torch.Tensor, centres: torch.Tensor,
 
 
 def hidden_area(x: torch.Tensor, sdf: torch.Tensor, grad: torch.Tensor, centres: torch.Tensor, width: float,
-                volume: float, grazing_deg: float = 0.0) -> torch.Tensor:
+                volume: float, grazing_deg: float = 0.0, inner_width: float = 0.0) -> torch.Tensor:
     """Monte-Carlo estimate (world units^2) of the area of the zero level set where it faces no
     camera (:func:`facing_no_camera` with ``grazing_deg``), from points ``x`` (N, 3) uniform in a
     box of ``volume`` (world units^3) with their SDF values ``sdf`` (N,) and gradients ``grad`` (N, 3).
@@ -86,9 +98,19 @@ def hidden_area(x: torch.Tensor, sdf: torch.Tensor, grad: torch.Tensor, centres:
     over the offsets with a Gaussian ``k`` of standard deviation ``width``; for a plane it does not
     depend on how steep the field is. Its gradient moves the surface by mean-curvature flow, toward
     the least-area surface that spans what the cameras pin: where the images are silent (below an
-    object, on the far side of a thin plate) it flattens what the visual hull leaves bulging."""
-    band = torch.nonzero(sdf.detach().abs() < 4.0 * width).squeeze(1)         # the kernel is ~0 beyond
+    object, on the far side of a thin plate) it flattens what the visual hull leaves bulging.
+
+    Inside a part thinner than a few ``width`` the offset level sets end at its medial surface,
+    so the average counts less area the thinner the part: a slab of thickness ``T`` scores its
+    area times ``Phi(T / (2 width))``, and descent thins it. ``inner_width`` > 0 narrows the
+    kernel's inside half to that standard deviation (a continuous two-piece Gaussian, the same
+    peak from both sides, unit integral), which removes the bias for parts thicker than a few
+    ``inner_width`` while the outside half keeps ``width``'s samples."""
+    inner = inner_width if inner_width > 0 else width
+    f_all = sdf.detach()
+    band = torch.nonzero((f_all < 4.0 * width) & (f_all > -4.0 * inner)).squeeze(1)   # the kernel is ~0 beyond
     hidden = band[facing_no_camera(x[band], grad[band], centres, grazing_deg)]
     f, g = sdf[hidden], grad[hidden]
-    k = torch.exp(-0.5 * (f / width).square()) / (width * math.sqrt(2.0 * math.pi))
+    side = torch.where(f.detach() >= 0, width, inner)
+    k = torch.exp(-0.5 * (f / side).square()) / ((width + inner) * math.sqrt(0.5 * math.pi))
     return volume * (k * g.norm(dim=-1)).sum() / max(x.shape[0], 1)

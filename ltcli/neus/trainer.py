@@ -114,6 +114,8 @@ class Trainer:
             raise LtraceError(f"color_norm must be 'l1' or 'l2', got '{cfg.color_norm}'")
         if not 0.0 < cfg.smooth_final_ratio <= 1.0:
             raise LtraceError(f"smooth_final_ratio must be in (0, 1], got {cfg.smooth_final_ratio}")
+        if cfg.normal_smooth_norm not in ("l1", "l2"):
+            raise LtraceError(f"normal_smooth_norm must be 'l1' or 'l2', got '{cfg.normal_smooth_norm}'")
         if cfg.normal_smooth_band < 0:
             raise LtraceError(f"normal_smooth_band must be >= 0, got {cfg.normal_smooth_band}")
         if cfg.sharpness_final != 0 and not cfg.sharpness_final >= math.exp(10.0 * cfg.init_variance):
@@ -128,6 +130,8 @@ class Trainer:
             raise LtraceError("hidden_area_weight > 0 needs eikonal_random_points > 0 (its sample points)")
         if not cfg.hidden_area_width > 0:
             raise LtraceError(f"hidden_area_width must be > 0, got {cfg.hidden_area_width}")
+        if cfg.hidden_area_inner_width < 0:
+            raise LtraceError(f"hidden_area_inner_width must be >= 0, got {cfg.hidden_area_inner_width}")
         if not 0.0 <= cfg.hidden_area_grazing_deg < 90.0:
             raise LtraceError(f"hidden_area_grazing_deg must be in [0, 90), got {cfg.hidden_area_grazing_deg}")
         if cfg.mask_half_thickness < 0:
@@ -273,7 +277,7 @@ class Trainer:
         terms = {"color": float(color_loss.detach()), "eikonal": float(eik.detach())}
         if cfg.hidden_area_weight > 0:
             area = hidden_area(x, sdf, g, self.camera_centres, cfg.hidden_area_width, float((hi - lo).prod()),
-                               cfg.hidden_area_grazing_deg)
+                               cfg.hidden_area_grazing_deg, cfg.hidden_area_inner_width)
             loss = loss + cfg.hidden_area_weight * area
             terms["hidden_area"] = float(area.detach())
         if cfg.mask_weight > 0:
@@ -288,7 +292,8 @@ class Trainer:
             terms["smooth"] = float(sm.detach())
         if cfg.normal_smooth_weight > 0:
             pts = torch.cat([surface_points(origins, dirs, out["depth"], out["weight_sum"]), *off_ray])
-            ns = normal_smoothness(self.model.field, pts, cfg.normal_smooth_radius, self.gen)
+            ns = normal_smoothness(self.model.field, pts, cfg.normal_smooth_radius, self.gen,
+                                   cfg.normal_smooth_norm)
             loss = loss + cfg.normal_smooth_weight * ns
             terms["normal_smooth"] = float(ns.detach())
         for o in self.optims:
