@@ -712,7 +712,8 @@ def test_the_hidden_area_term_without_its_sample_points_is_a_one_line_error(tmp_
                                         ("hidden_area_width", 0.0), ("hidden_area_grazing_deg", 90.0),
                                         ("sharpness_final", -1.0), ("sharpness_final", 10.0),
                                         ("smooth_order", 3), ("mask_opaque", 1.0),
-                                        ("mask_half_thickness", -0.01)])
+                                        ("mask_half_thickness", -0.01), ("normal_smooth_norm", "l0"),
+                                        ("hidden_area_inner_width", -0.01)])
 def test_an_unknown_loss_norm_or_decay_or_an_out_of_range_smoothness_option_is_a_one_line_error(tmp_path, key, value):
     with pytest.raises(LtraceError, match=f"{key} must be"):
         Trainer(_tiny_cfg(1, **{key: value}), RayBank.from_views(scene.views(1, 8)), [], scene.WHITE, tmp_path,
