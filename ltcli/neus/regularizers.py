@@ -39,16 +39,16 @@ def normal_smoothness(field: SurfaceField, points: torch.Tensor, radius: float,
     moved by an isotropic Gaussian offset of standard deviation ``radius`` (world units), in
     [0, 4] (UNISURF's surface smoothness term, Oechsle et al. 2021).
 
-    ``norm`` "l1": the mean length of the difference instead (``sqrt(d^2 + eps^2) - eps``,
-    in [0, 2]), a total variation of the normals. Across a crease the square pays less the wider
-    the edge is rounded, the length (``2 sin(angle / 2)``, concave in the angle) pays least for
-    a sharp edge, so it smooths noise without pulling creases round (test). On a sphere it is
-    ``sqrt(pi / 2) radius / R`` to first order (the mean length of the tangential offset over ``R``).
-
     Unlike a smoothness prior on the field's parameters, it penalizes only the curvature of the
     total SDF near the surface, so it does not pull the surface toward whatever the parameters
     are a residual over. For a sphere of radius ``R`` it is ``2 radius^2 / R^2`` to first order
-    (the two tangential components of the offset), for a plane 0; 0 when ``points`` is empty."""
+    (the two tangential components of the offset), for a plane 0; 0 when ``points`` is empty.
+
+    ``norm`` "l1": the mean length of the difference instead (``sqrt(d^2 + eps^2) - eps``,
+    in [0, 2]), a total variation of the normals. Across a crease the square pays less the wider
+    the edge is rounded; the length (``2 sin(angle / 2)``, concave in the angle) pays least for
+    a sharp edge, so it smooths noise without pulling creases round (test). On a sphere it is
+    ``sqrt(pi / 2) radius / R`` to first order (the mean length of the tangential offset over ``R``)."""
     if points.shape[0] == 0:
         return points.new_zeros(())
     jitter = torch.randn(points.shape, generator=generator, device=points.device, dtype=points.dtype) * radius
