@@ -12,6 +12,10 @@ issue's setting) and ``dtu`` (``<data>/multiview/dtu_scan24*``, 13 images with m
 ground-truth mesh: time and turntable only; its mesh keeps the largest connected piece of the
 faces at least ``dtu_min_views`` training cameras see, unless ``--set extract-mesh.min_views=N``
 / ``extract-mesh.largest_component=false`` say otherwise).
+
+A scene with carved-out cavities (``blocks``' blind holes and well, ``ltcli.synth.scenes.cavity_boxes``)
+also gets ``regions``: each cavity kind's part of the whole-mesh Chamfer and NC deficit
+(``ltcli.metrics.mesh.region_shares``), printed below the table.
 """
 
 from __future__ import annotations
@@ -23,9 +27,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import trimesh
 from rich.table import Table
 
+from ltcli.dataset import Dataset
 from ltcli.errors import LtraceError
+from ltcli.metrics.mesh import region_shares
+from ltcli.synth.scenes import cavity_boxes
 from ltcli.workspace import Artifact, Workspace
 
 SCENES = ("blocks", "thin", "glossy", "dtu")
@@ -64,6 +73,21 @@ def scene_source(name: str, data: Path) -> tuple[str, dict]:
             raise LtraceError(f"bench geometry: no DTU scan24 folder under {data / 'multiview'}")
         return str(found[0]), {}
     raise LtraceError(f"bench geometry: unknown scene '{name}' (choose from {', '.join(SCENES)})")
+
+
+CAVITY_SLACK = 1e-4        # world units the cavity boxes grow by, so that their walls and floors are inside
+CAVITY_LID = 0.005         # ... and upward, so that a fitted lid over the opening is too
+
+
+def cavity_regions(boxes: dict[str, list[tuple[np.ndarray, np.ndarray]]], normalization: dict
+                   ) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """Cavity ``boxes`` (``cavity_boxes``, world frame) grown by ``CAVITY_SLACK`` (and
+    ``CAVITY_LID`` upward) and mapped into a dataset's normalized frame (``normalization``: its
+    ``scale`` and ``center``), where its GT mesh and the fitted mesh are."""
+    scale, centre = float(normalization["scale"]), np.asarray(normalization["center"], np.float64)
+    grow = np.array([CAVITY_SLACK, CAVITY_SLACK, CAVITY_LID])
+    return {kind: [((lo - CAVITY_SLACK - centre) * scale, (hi + grow - centre) * scale) for lo, hi in bs]
+            for kind, bs in boxes.items()}
 
 
 def _timed(fn: Callable[[], Artifact]) -> tuple[Artifact, float, float]:
@@ -107,6 +131,12 @@ def bench_scene(name: str, ws: Workspace, data: Path, cfg: GeometryBenchConfig, 
         "turntable": str(mesh.path / "turntable.png"), "surface": surf.ref, "mesh": mesh.ref,
         "load_avg_start": load, "cpu_count": os.cpu_count(),
     }
+    boxes = cavity_boxes(name) if source.startswith("builtin:") else {}
+    data = Dataset(ds) if boxes else None
+    if data is not None and data.gt_mesh_path is not None:
+        pred = trimesh.load(mesh.path / f"mesh.{mesh.params['format']}", force="mesh")
+        rec["regions"] = region_shares(pred, trimesh.load(data.gt_mesh_path, force="mesh"),
+                                       cavity_regions(boxes, data.normalization))
     rec["within_budget"] = rec["total_wall_s"] <= cfg.budget_s
     rec["targets_met"] = (None if cd is None else
                           bool(cd <= TARGET_CHAMFER_PCT and m["normal_consistency"] >= TARGET_NC))

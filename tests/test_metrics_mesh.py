@@ -12,7 +12,7 @@ from ltcli.errors import LtraceError
 from ltcli.io import meshes
 from scipy.integrate import dblquad
 
-from ltcli.metrics.mesh import SurfaceIndex, mesh_metrics
+from ltcli.metrics.mesh import SurfaceIndex, mesh_metrics, region_shares
 from ltcli.paths import data_root
 
 DATA = data_root()
@@ -204,3 +204,43 @@ def test_crop_to_faces_enough_cameras_see():
     assert crop_to_observed(slab, [wide, narrow], min_views=2).area == pytest.approx(1.0)
     with pytest.raises(ValueError, match="3 of the cameras"):
         crop_to_observed(slab, [wide, narrow], min_views=3)
+
+
+def test_region_shares_of_a_filled_blind_hole_closed_form():
+    """GT: a 6 x 6 x 4 voxel block with a blind hole of width w = 2 and depth D = 2 in its top;
+    prediction: the block with the hole filled (a lid). Outside the hole the two surfaces
+    coincide, so the hole's box holds all of the Chamfer and the NC deficit. GT side: the floor
+    is D from the lid, a wall point at depth z is z from it (sum w^2 D + 2 w D^2); lid side: a
+    lid point's closest GT point is on the nearest wall (mean w / 6 over the square, below D).
+    Walls and lid are perpendicular: |cos| 0 for the wall samples, 1 on the floor."""
+    from ltcli.synth.geometry import voxel_surface
+
+    occ = np.ones((6, 6, 4), bool)
+    gt_occ = occ.copy()
+    gt_occ[2:4, 2:4, 2:4] = False
+    meshes_ = []
+    for o in (occ, gt_occ):
+        v, f, _ = voxel_surface(o, np.zeros(o.shape, np.int64), 1.0, np.zeros(3))
+        meshes_.append(trimesh.Trimesh(v, f, process=False))
+    pred, gt = meshes_
+    w = d = 2.0
+    hole = [(np.array([2.0, 2.0, 2.0]) - 1e-6, np.array([4.0, 4.0, 4.0]) + 1e-6)]
+    rest = [(np.full(3, -1.0), np.array([7.0, 7.0, 1.99]))]       # everything below the hole's floor
+    n, k = 50_000, 20_000                     # samples per mesh (~5k in the hole: rel. error ~1.5 %), index
+    shares = region_shares(pred, gt, {"hole": hole, "below": rest}, n_samples=n, index_samples=k)
+    whole = mesh_metrics(pred, gt, n_samples=n, index_samples=k)
+    diag = float(np.linalg.norm(gt.extents))
+    h = shares["hole"]
+    assert h["gt_share"] == pytest.approx((w * w + 4 * w * d) / gt.area, rel=0.06)
+    assert h["pred_share"] == pytest.approx(w * w / pred.area, rel=0.06)
+    gt_part, pred_part = (w * w * d + 2 * w * d * d) / gt.area, (w * w * w / 6) / pred.area
+    assert h["chamfer_l1_pct"] == pytest.approx(100 * 0.5 * (gt_part + pred_part) / diag, rel=0.06)
+    # the walls' samples pay 1 each; a lid sample's closest GT point is on the rim, shared by a wall
+    # (pays 1) and the top face (pays 0), so its share lies between none and all of the lid's
+    walls, lid = 0.5 * 4 * w * d / gt.area, 0.5 * w * w / pred.area
+    assert walls * 0.94 < h["nc_deficit"] < (walls + lid) * 1.06
+    assert h["chamfer_l1_pct"] == pytest.approx(whole.chamfer_l1_pct, rel=1e-9)
+    assert h["nc_deficit"] == pytest.approx(1 - whole.normal_consistency, rel=1e-9)
+    assert shares["below"]["chamfer_l1_pct"] == pytest.approx(0, abs=1e-12)
+    assert shares["below"]["nc_deficit"] == pytest.approx(0, abs=1e-12)
+    assert shares["below"]["gt_share"] > 0.3

@@ -36,6 +36,24 @@ def test_scene_is_closed_and_inside_the_unit_sphere(scene):
                     assert not b.contains(a.vertices).any(), f"{parts[i].name} intersects {parts[j].name}"
 
 
+def test_cavity_boxes_are_empty_space_over_solid_floors(scene):
+    """``cavity_boxes`` names carved space: each box's centre is outside the solid, a point a
+    voxel below its floor inside it and a ray down its axis hits the floor first."""
+    name, parts = scene
+    boxes = scenes.cavity_boxes(name)
+    assert bool(boxes) == (name == "blocks")
+    if not boxes:
+        return
+    mesh = scenes.gt_mesh(parts)
+    for lo, hi in (b for bs in boxes.values() for b in bs):
+        centre = 0.5 * (lo + hi)
+        below = np.array([centre[0], centre[1], lo[2] - 0.5 * scenes.VOXEL])
+        assert not mesh.contains(centre[None])[0] and mesh.contains(below[None])[0]
+        hit, _, _ = mesh.ray.intersects_location([[centre[0], centre[1], hi[2] - 1e-4]], [[0.0, 0.0, -1.0]],
+                                                 multiple_hits=False)
+        assert hit[0, 2] == pytest.approx(lo[2], abs=1e-6)
+
+
 def test_albedo_varies_within_range_and_roughness_per_part(scene):
     _, parts = scene
     for p in parts:

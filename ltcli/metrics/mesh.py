@@ -31,6 +31,7 @@ kept are reported (``observed_fraction_pred`` / ``_gt``).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -195,21 +196,15 @@ def _se(x: np.ndarray) -> float:
     return float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
 
 
-def mesh_metrics(pred: trimesh.Trimesh, gt: trimesh.Trimesh, *, n_samples: int = DEFAULT_SAMPLES,
-                 threshold: float | None = None, seed: int = 0, index_samples: int = INDEX_SAMPLES,
-                 cameras: list[Camera] | None = None) -> MeshMetrics:
-    """Compare ``pred`` with ``gt`` (see the module docstring). ``threshold`` in mesh units
-    (default 1 % of the GT bounding diameter); ``seed`` fixes the surface samples;
-    ``index_samples`` per mesh for the closest-point candidates (``SurfaceIndex``);
-    ``cameras`` (same frame): score only the observed surface of each mesh."""
+def _paired_samples(pred: trimesh.Trimesh, gt: trimesh.Trimesh, n_samples: int, seed: int, index_samples: int,
+                    cameras: list[Camera] | None) -> dict[str, Any]:
+    """The per-sample quantities every metric is a mean of: for each side ("pred", "gt") its
+    samples (m, 3), their distances (m,) to the other mesh and the |cos| (m,) of the two face
+    normals there, only the observed samples when ``cameras`` are given; plus the kept fractions."""
     _check(pred, "predicted")
     _check(gt, "ground-truth")
     if n_samples < 1:
         raise LtraceError(f"mesh metrics: n_samples must be >= 1, got {n_samples}")
-    diag = float(np.linalg.norm(gt.extents))
-    tau = DEFAULT_THRESHOLD_FRACTION * diag if threshold is None else float(threshold)
-    if not tau > 0:
-        raise LtraceError(f"mesh metrics: the F-score threshold must be > 0, got {tau}")
     p_pts, p_nrm = _sample(pred, n_samples, seed)
     g_pts, g_nrm = _sample(gt, n_samples, seed + 1)
     frac_p = frac_g = None
@@ -222,8 +217,25 @@ def mesh_metrics(pred: trimesh.Trimesh, gt: trimesh.Trimesh, *, n_samples: int =
         p_pts, p_nrm, g_pts, g_nrm = p_pts[keep_p], p_nrm[keep_p], g_pts[keep_g], g_nrm[keep_g]
     d_pg, n_pg = _to_surface(p_pts, gt, index_samples, seed + 2)
     d_gp, n_gp = _to_surface(g_pts, pred, index_samples, seed + 3)
+    return {"pred": (p_pts, d_pg, np.abs((p_nrm * n_pg).sum(1))), "gt": (g_pts, d_gp, np.abs((g_nrm * n_gp).sum(1))),
+            "frac_pred": frac_p, "frac_gt": frac_g}
+
+
+def mesh_metrics(pred: trimesh.Trimesh, gt: trimesh.Trimesh, *, n_samples: int = DEFAULT_SAMPLES,
+                 threshold: float | None = None, seed: int = 0, index_samples: int = INDEX_SAMPLES,
+                 cameras: list[Camera] | None = None) -> MeshMetrics:
+    """Compare ``pred`` with ``gt`` (see the module docstring). ``threshold`` in mesh units
+    (default 1 % of the GT bounding diameter); ``seed`` fixes the surface samples;
+    ``index_samples`` per mesh for the closest-point candidates (``SurfaceIndex``);
+    ``cameras`` (same frame): score only the observed surface of each mesh."""
+    _check(gt, "ground-truth")
+    diag = float(np.linalg.norm(gt.extents))
+    tau = DEFAULT_THRESHOLD_FRACTION * diag if threshold is None else float(threshold)
+    if not tau > 0:
+        raise LtraceError(f"mesh metrics: the F-score threshold must be > 0, got {tau}")
+    s = _paired_samples(pred, gt, n_samples, seed, index_samples, cameras)
+    (_, d_pg, cos_p), (_, d_gp, cos_g) = s["pred"], s["gt"]
     acc, comp = float(d_pg.mean()), float(d_gp.mean())
-    cos_p, cos_g = np.abs((p_nrm * n_pg).sum(1)), np.abs((g_nrm * n_gp).sum(1))
     nc = 0.5 * (cos_p.mean() + cos_g.mean())
     prec, rec = float((d_pg < tau).mean()), float((d_gp < tau).mean())
     f = 0.0 if prec + rec == 0 else 2 * prec * rec / (prec + rec)
@@ -235,4 +247,30 @@ def mesh_metrics(pred: trimesh.Trimesh, gt: trimesh.Trimesh, *, n_samples: int =
                        normal_consistency=float(nc), normal_consistency_se=0.5 * float(np.hypot(_se(cos_p), _se(cos_g))),
                        fscore=f, fscore_se=float(f_se), precision=prec, recall=rec, threshold=tau,
                        gt_diagonal=diag, n_samples=n_samples,
-                       observed_fraction_pred=frac_p, observed_fraction_gt=frac_g)
+                       observed_fraction_pred=s["frac_pred"], observed_fraction_gt=s["frac_gt"])
+
+
+def region_shares(pred: trimesh.Trimesh, gt: trimesh.Trimesh, regions: dict[str, list[tuple[np.ndarray, np.ndarray]]],
+                  *, n_samples: int = DEFAULT_SAMPLES, seed: int = 0, index_samples: int = INDEX_SAMPLES
+                  ) -> dict[str, dict[str, float]]:
+    """Where the whole-mesh Chamfer and normal-consistency deficit come from: for each named
+    region (a union of axis-aligned boxes, (lo (3,), hi (3,)) corners in the meshes' frame) the
+    share of each mesh's samples inside it (``gt_share``, ``pred_share``), its part of
+    ``chamfer_l1_pct`` and its part of ``1 - normal_consistency`` (``nc_deficit``). The parts
+    of disjoint regions that cover the box of both meshes sum to those whole-mesh values, with
+    the same samples as :func:`mesh_metrics` at the same ``seed``."""
+    _check(gt, "ground-truth")
+    diag = float(np.linalg.norm(gt.extents))
+    s = _paired_samples(pred, gt, n_samples, seed, index_samples, None)
+    out: dict[str, dict[str, float]] = {}
+    for name, boxes in regions.items():
+        part = {"chamfer_l1_pct": 0.0, "nc_deficit": 0.0}
+        for side, (pts, d, cos) in ((k, s[k]) for k in ("gt", "pred")):
+            inside = np.zeros(len(pts), bool)
+            for lo, hi in boxes:
+                inside |= np.all((pts >= np.asarray(lo)) & (pts <= np.asarray(hi)), axis=1)
+            part[f"{side}_share"] = float(inside.mean())
+            part["chamfer_l1_pct"] += 100.0 * 0.5 * float(d[inside].sum()) / len(d) / diag
+            part["nc_deficit"] += 0.5 * float((1.0 - cos[inside]).sum()) / len(cos)
+        out[name] = part
+    return out

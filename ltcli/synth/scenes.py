@@ -31,6 +31,26 @@ RADIUS = 0.9  # user meshes are scaled so that their farthest vertex is this far
 VOXEL = 0.04
 
 
+# blocks' voxel boxes (lo, hi) that are carved out of it: blind holes in the base, 8 x 8 cm and 8 cm
+# deep (the last one under the table top), and the tower's well, 8 x 8 cm and 36 cm deep
+BLOCKS_CAVITIES: dict[str, list[tuple[tuple[int, int, int], tuple[int, int, int]]]] = {
+    "holes": [((i, j, 1), (i + 2, j + 2, 3)) for i, j in [(14, 3), (14, 10), (3, 15), (9, 26), (26, 15)]],
+    "well": [((6, 6, 4), (8, 8, 13))],
+}
+BLOCKS_ORIGIN = np.array([-0.6, -0.6, -0.3])               # world position of voxel corner (0, 0, 0)
+
+
+def cavity_boxes(name: str) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """The carved-out boxes of built-in scene ``name`` by kind, as (lo (3,), hi (3,)) corners in
+    its world frame (the frame of ``gt_mesh``, before a dataset's normalization): only
+    ``blocks`` has any. Its holes and well are dark from every view, so the images barely
+    constrain them (README "Geometry", session 28)."""
+    if name != "blocks":
+        return {}
+    return {kind: [(BLOCKS_ORIGIN + VOXEL * np.array(lo), BLOCKS_ORIGIN + VOXEL * np.array(hi)) for lo, hi in boxes]
+            for kind, boxes in BLOCKS_CAVITIES.items()}
+
+
 def _box(lo, hi) -> tuple[slice, slice, slice]:
     return tuple(slice(a, b) for a, b in zip(lo, hi))  # type: ignore[return-value]
 
@@ -46,10 +66,11 @@ def blocks() -> list[Part]:
             lab[_box(lo, hi)] = label
 
     put((1, 1, 0), (29, 29, 3), 0)                          # base slab, 12 cm
-    for i, j in [(14, 3), (14, 10), (3, 15), (9, 26), (26, 15)]:
-        put((i, j, 1), (i + 2, j + 2, 3), 0, False)         # blind holes, 8 cm deep
+    for lo, hi in BLOCKS_CAVITIES["holes"]:
+        put(lo, hi, 0, False)
     put((3, 3, 3), (11, 11, 13), 1)                         # tower, 40 cm tall
-    put((6, 6, 4), (8, 8, 13), 1, False)                    # its well: 8 x 8 cm, 36 cm deep
+    for lo, hi in BLOCKS_CAVITIES["well"]:
+        put(lo, hi, 1, False)
     put((17, 3, 3), (27, 12, 6), 2)                         # studded block
     for i in range(18, 26, 4):
         for j in range(4, 11, 3):
@@ -61,7 +82,7 @@ def blocks() -> list[Part]:
     put((14, 15, 10), (28, 28, 12), 3)                      # table top overhanging the legs
     put((3, 17, 3), (6, 20, 11), 4)                         # post with a cantilevered arm
     put((6, 17, 9), (12, 20, 11), 4)
-    v, f, fl = voxel_surface(occ, lab, VOXEL, np.array([-0.6, -0.6, -0.3]))
+    v, f, fl = voxel_surface(occ, lab, VOXEL, BLOCKS_ORIGIN)
     v, f, src = trimesh.remesh.subdivide_to_size(v, f, max_edge=EDGE, return_index=True)
     fl = fl[src]
     looks = [  # (name, base, accent, bsdf, roughness)
