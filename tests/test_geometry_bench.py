@@ -57,3 +57,27 @@ def test_dtu_mesh_is_the_largest_piece_of_what_two_views_see_and_sets_win(tmp_pa
         rec = bench_scene(scene, None, tmp_path, cfg, ingest, fit, extract)
         assert (calls[-1].get("min_views"), calls[-1]["largest_component"]) == expected
         assert rec["largest_component"] == expected[1]
+
+
+def test_cavity_regions_hold_blocks_holes_and_well_in_the_normalized_frame():
+    """Blocks' GT mesh normalized (scale 1.2 about (0, 0, -0.04)): the mapped regions hold the
+    cavities' closed-form areas (five 2 x 2 x 2 voxel holes: floor plus walls 20 V^2 each; the
+    2 x 2 x 9 voxel well: 76 V^2), and the mesh against itself leaves no Chamfer or deficit."""
+    import numpy as np
+
+    from ltcli.geometry_bench import cavity_regions
+    from ltcli.metrics.mesh import region_shares
+    from ltcli.synth import scenes
+
+    scale, centre = 1.2, np.array([0.0, 0.0, -0.04])
+    mesh = scenes.gt_mesh(scenes.builtin("blocks"))
+    mesh.apply_translation(-centre)
+    mesh.apply_scale(scale)
+    regions = cavity_regions(scenes.cavity_boxes("blocks"), {"scale": scale, "center": centre.tolist()})
+    shares = region_shares(mesh, mesh, regions, n_samples=50_000, index_samples=20_000)
+    v2 = (scenes.VOXEL * scale) ** 2
+    for kind, area in (("holes", 5 * 20 * v2), ("well", 76 * v2)):
+        part = shares[kind]
+        assert part["gt_share"] == pytest.approx(area / mesh.area, rel=0.05)
+        assert part["pred_share"] == pytest.approx(area / mesh.area, rel=0.05)     # its own samples
+        assert part["chamfer_l1_pct"] == pytest.approx(0, abs=1e-9) and part["nc_deficit"] == pytest.approx(0, abs=1e-9)
