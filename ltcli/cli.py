@@ -337,8 +337,8 @@ def bench_geometry_cmd(
     for r in records:
         typer.echo(f"{r['scene']}: turntable {r['turntable']}")
         for kind, part in r.get("regions", {}).items():
-            typer.echo(f"{r['scene']}: its {kind} ({part['gt_share']:.1%} of the GT surface, {part['pred_share']:.1%} "
-                       f"of the fitted one) hold {part['chamfer_l1_pct']:.3f} of the Chamfer % and "
+            typer.echo(f"{r['scene']}: {kind}: {part['gt_share']:.1%} of the GT surface, {part['pred_share']:.1%} "
+                       f"of the fitted one; {part['chamfer_l1_pct']:.3f} of the Chamfer % and "
                        f"{part['nc_deficit']:.4f} of the NC deficit")
     typer.echo("wall s grows with other work on the machine (load = 1-min load average at the start of the fit); "
                "CPU s = process CPU time, all threads; Chamfer ± its standard error")
