@@ -131,7 +131,7 @@ def bench_scene(name: str, ws: Workspace, data: Path, cfg: GeometryBenchConfig, 
         "turntable": str(mesh.path / "turntable.png"), "surface": surf.ref, "mesh": mesh.ref,
         "load_avg_start": load, "cpu_count": os.cpu_count(),
     }
-    boxes = cavity_boxes(name) if source.startswith("builtin:") else {}
+    boxes = cavity_boxes(name)
     data = Dataset(ds) if boxes else None
     if data is not None and data.gt_mesh_path is not None:
         pred = trimesh.load(mesh.path / f"mesh.{mesh.params['format']}", force="mesh")

@@ -37,8 +37,8 @@ def test_scene_is_closed_and_inside_the_unit_sphere(scene):
 
 
 def test_cavity_boxes_are_empty_space_over_solid_floors(scene):
-    """``cavity_boxes`` names carved space: each box's centre is outside the solid, a point a
-    voxel below its floor inside it and a ray down its axis hits the floor first."""
+    """``cavity_boxes`` names carved space: each box's centre is outside the solid, a point half
+    a voxel below its floor inside it and a ray down its axis hits the floor first."""
     name, parts = scene
     boxes = scenes.cavity_boxes(name)
     assert bool(boxes) == (name == "blocks")
