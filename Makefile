@@ -40,9 +40,9 @@ demo: setup
 # Lego at 200x200 runs the overrides that score best on it (README "Geometry": lego alone on two threads),
 # with session 20's random points and least-area weight (session 21's scored 1.5 dB lower on it, session 22)
 # and its first-order grid prior and mask loss up to 0.999 opacity (session 23's second-order prior,
-# session 24's mask_opaque 0.99, session 25's mask_half_thickness and session 27's "l1" normal term
-# are not yet timed on lego at 200x200).
-LEGO_OVERRIDES := {"lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true, "field.cubic_cells": true, "eikonal_weight": 0.03, "eikonal_random_points": 2048, "hidden_area_weight": 0.01, "smooth_order": 1, "mask_opaque": 0.999, "mask_half_thickness": 0.0, "normal_smooth_norm": "l2"}
+# session 24's mask_opaque 0.99, session 25's mask_half_thickness, session 27's "l1" normal term and
+# session 28's 2048 rays per step are not yet timed on lego at 200x200).
+LEGO_OVERRIDES := {"batch_rays": 1024, "lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true, "field.cubic_cells": true, "eikonal_weight": 0.03, "eikonal_random_points": 2048, "hidden_area_weight": 0.01, "smooth_order": 1, "mask_opaque": 0.999, "mask_half_thickness": 0.0, "normal_smooth_norm": "l2"}
 
 bench: setup
 	$(LTRACE) bench ingest
