@@ -193,6 +193,24 @@ def test_trilinear_numba_and_torch_backends_agree():
     assert torch.allclose(a[0], b[0], atol=1e-12) and torch.allclose(a[1], b[1], atol=1e-10)
 
 
+def test_trilinear_numba_on_a_float32_table_is_float32_and_accurate_to_float32():
+    """The kernels compute in the table's type: a float32 table gives float32 values, gradients
+    and table gradients within float32 rounding of the float64 interpolant."""
+    g = torch.Generator().manual_seed(5)
+    table = torch.randn(7 * 5 * 9, 2, dtype=torch.float64, generator=g)
+    u = torch.rand(400, 3, dtype=torch.float64, generator=g) * 1.2 - 0.1
+    w_val, w_grad = torch.randn(400, 2, dtype=torch.float64, generator=g), torch.randn(400, 2, 3, dtype=torch.float64, generator=g)
+    out = {}
+    for dtype in (torch.float64, torch.float32):
+        t = table.to(dtype, copy=True).requires_grad_(True)
+        val, grad = trilerp(t, (7, 5, 9), u.to(dtype), with_grad=True, backend="numba")
+        ((val * w_val.to(dtype)).sum() + (grad * w_grad.to(dtype)).sum()).backward()
+        out[dtype] = (val, grad, t.grad)
+    for lo, hi in zip(out[torch.float32], out[torch.float64]):
+        assert lo.dtype == torch.float32
+        assert torch.allclose(lo.double(), hi, rtol=1e-5, atol=1e-5 * float(hi.abs().max()))
+
+
 def test_grid_smoothness_closed_form_for_a_linear_level():
     """A level T = a * x (node world coordinate x, box [-1, 1]) scores its slope squared, (2a)^2
     in the unit-cube coordinates the differences are scaled to, on the whole level and on any
