@@ -208,7 +208,7 @@ def test_trilinear_numba_on_a_float32_table_is_float32_and_accurate_to_float32()
         out[dtype] = (val, grad, t.grad)
     for lo, hi in zip(out[torch.float32], out[torch.float64]):
         assert lo.dtype == torch.float32
-        assert torch.allclose(lo.double(), hi, rtol=1e-5, atol=1e-5 * float(hi.abs().max()))
+        assert torch.allclose(lo.double(), hi, rtol=1e-5, atol=1e-5 * float(hi.detach().abs().max()))
 
 
 def test_grid_smoothness_closed_form_for_a_linear_level():
