@@ -161,7 +161,7 @@ def preset(name: str) -> TrainConfig:
         # -> 0.504 / 0.492 %, thin 0.427 / 0.466 -> 0.366 / 0.364 %, NC 0.942 / 0.942 -> 0.945 / 0.939, 0.949 /
         # 0.957 -> 0.955 / 0.955, 0.974 / 0.974 -> 0.978 / 0.978 (README "Geometry", session 28); with session 29's
         # faster trilinear kernels each scene's fit and mesh took 7.9-9.6 min alone on two threads at seed 0 (blocks
-        # 0.404 % / 0.945, glossy 0.505 / 0.954, thin 0.374 / 0.977), thin's at seed 1 11.2 min (README "Geometry",
+        # 0.404 % / 0.945, glossy 0.505 / 0.954, thin 0.374 / 0.977), thin's at seed 1 8.8 min (README "Geometry",
         # session 29)
         return TrainConfig(preset="fast", iters=2000, batch_rays=2048, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
