@@ -17,7 +17,7 @@ from ltcli.neus.hitpoints import render_hits
 from ltcli.neus.occupancy import OccupancyGrid
 from ltcli.neus.regularizers import (NORMAL_L1_EPS, camera_centres, facing_no_camera, hidden_area, normal_smoothness,
                                      projected_points, surface_points)
-from ltcli.neus.renderer import RenderConfig, render_rays
+from ltcli.neus.renderer import RenderConfig, band_sections, render_rays
 from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
 from ltcli.neus.model import NeuSModel
 from ltcli.neus.schedule import cos_anneal_ratio, lr_factor, sharpness_floor, smoothness_factor
@@ -225,6 +225,16 @@ def test_shading_only_weighted_samples_changes_colors_by_less_than_the_skipped_w
     # every skipped sample shows the background: at most its weight times |color - background| <= 0.9
     assert float((skip["color"] - full["color"]).abs().max()) <= 0.9 * 128 * min_weight
     assert torch.equal(skip["weight_sum"], full["weight_sum"]) and torch.equal(skip["depth"], full["depth"])
+
+
+def test_band_sections_are_those_that_straddle_the_zero_level_or_end_within_the_band():
+    sdf = torch.tensor([[0.5, 0.2, 0.04, -0.01, -0.3, -0.6],      # crossing between 3rd and 4th
+                        [0.5, 0.3, 0.2, 0.1, 0.06, 0.03],         # approaching, last end within
+                        [0.5, 0.3, 0.5, 0.3, 0.2, 0.2]])           # never near
+    keep = band_sections(sdf, 0.05)
+    assert keep.tolist() == [[False, True, True, True, False, False],
+                             [False, False, False, False, True, True],
+                             [False] * 6]
 
 
 def test_surface_points_are_the_analytic_intersections_of_the_opaque_rays():
@@ -453,6 +463,70 @@ class DecodedSphere(ExactSphere):
         return 0.5 + 0.4 * torch.sin(3.0 * inputs)
 
     radiance = SurfaceField.radiance
+
+
+class CountingSphere(DecodedSphere):
+    """The decoded exact sphere; records the points of its gradient pass."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.graded: list[torch.Tensor] = []
+
+    def sdf_gradient(self, x, *, create_graph):
+        self.graded.append(x)
+        return super().sdf_gradient(x, create_graph=create_graph)
+
+
+@pytest.mark.parametrize("deferred", [False, True])
+def test_the_gradient_band_evaluates_only_near_the_surface_and_keeps_the_analytic_render(deferred):
+    o, d = _rays()
+    bg = torch.tensor([1.0, 1.0, 1.0])
+    s, k = 300.0, 10.0
+    cfg = RenderConfig(64, 64, 4, bound_radius=1.0, deferred_shading=deferred)
+    full_field, band_field = CountingSphere(), CountingSphere()
+    full = render_rays(full_field, torch.tensor(s), o, d, bg, cfg)
+    cfg.grad_band = k
+    out = render_rays(band_field, torch.tensor(s), o, d, bg, cfg)
+    pts = torch.cat(band_field.graded)
+    assert 0 < len(pts) < len(torch.cat(full_field.graded)) / 3       # two missed rays of four: none
+    # section mid-points within the band plus half a coarse section (2 / 64 / 2) of the sphere
+    assert float((pts.norm(dim=-1) - 0.5).abs().max()) <= k / s + 1.0 / 64 + 1e-6
+    t = _analytic_depth(o, d)
+    hit = torch.isfinite(t)
+    assert torch.allclose(out["weight_sum"][hit], torch.ones(2), atol=1e-3)
+    assert torch.equal(out["weight_sum"][~hit], torch.zeros(2))     # no 1e-5 guard opacity off the band
+    assert torch.equal(out["color"][~hit], bg.expand(2, 3))
+    assert torch.allclose(out["depth"][hit], t[hit], atol=5e-3)
+    # the samples off the band held the logistic tail (~4 exp(-10) of the peak) and the guard's 1e-5 each
+    assert float((out["color"] - full["color"]).abs().max()) < 2e-3
+    assert float((out["weight_sum"] - full["weight_sum"]).abs().max()) <= 128 * 1e-5 + 1e-6
+
+
+class StretchedSphere(ExactSphere):
+    """``(|x|^2 - r^2) / (2 r)``: the sphere's zero set with gradient ``x / r``, whose length (and
+    eikonal residual) grows away from it."""
+
+    def sdf_and_features(self, x):
+        return (x.square().sum(-1) - self.r ** 2) / (2 * self.r), x.new_zeros(len(x), 0)
+
+    def sdf_gradient(self, x, *, create_graph):
+        return self.sdf_and_features(x)[0], x / self.r, x.new_zeros(len(x), 0)
+
+
+def test_the_gradient_band_keeps_the_eikonal_mean_of_all_samples_through_its_random_share():
+    o, d = _rays()
+    bg, s = torch.ones(3), torch.tensor(300.0)
+    cfg = RenderConfig(64, 64, 4, bound_radius=1.0)
+    full = float(render_rays(StretchedSphere(), s, o, d, bg, cfg, create_graph=True)["eikonal"])
+    cfg.grad_band, cfg.grad_band_eikonal = 10.0, 0.0
+    band_only = float(render_rays(StretchedSphere(), s, o, d, bg, cfg, create_graph=True)["eikonal"])
+    assert band_only < 0.1 * full                      # near the zero set |grad| ~ 1: the band alone is biased
+    cfg.grad_band_eikonal = 0.25
+    draws = torch.tensor([float(render_rays(StretchedSphere(), s, o, d, bg, cfg, create_graph=True,
+                                            generator=torch.Generator().manual_seed(k))["eikonal"])
+                          for k in range(200)])
+    # a ratio estimate: unbiased to first order in 1 / samples; 4 standard errors
+    assert float(draws.mean()) == pytest.approx(full, abs=4 * float(draws.std()) / 200 ** 0.5 + 0.01 * full)
 
 
 @pytest.mark.parametrize("marched, min_weight", [(False, 0.0), (False, 1e-4), (True, 1e-4)])

@@ -3,7 +3,9 @@
 For a section [z_i, z_{i+1}] the discrete opacity is
 ``alpha_i = max((Phi_s(f(p_i)) - Phi_s(f(p_{i+1}))) / Phi_s(f(p_i)), 0)`` with ``Phi_s`` the
 logistic CDF of sharpness ``s`` (Wang et al. 2021, eq. 13); the SDF at the section ends is
-estimated from its mid-point value and the SDF's slope along the ray. Radiance is composited
+estimated from its mid-point value and the SDF's slope along the ray. Optionally only the
+sections near the zero level (by the up-sampling passes' SDF) get the pass with gradients: the
+others hold a negligible tail of the logistic density. Radiance is composited
 over the dataset background: ``C = sum w_i c_i + (1 - sum w_i) * background`` (or, with deferred
 shading, ``C = W c + (1 - W) * background``, ``c`` decoded once from the weighted mean of the
 samples' decoder inputs, ``W = sum w_i``).
@@ -39,6 +41,11 @@ class RenderConfig:
                                       # the field's surface box (when it has one), not the whole sphere chord
     min_shade_weight: float = 0.0     # > 0: radiance only at samples of larger compositing weight (the
                                       # others show the background: a color error below their weight)
+    grad_band: float = 0.0            # > 0, hierarchical sampler: the gradient pass evaluates only the sections
+                                      # within grad_band / s of the zero level by the up-sampling's SDF
+                                      # (band_sections); 0: every sample
+    grad_band_eikonal: float = 0.25   # ... and, in training, this random share of the other samples, for the
+                                      # eikonal term only (each counting 1 / share: the same mean in expectation)
     deferred_shading: bool = False    # decode radiance once per ray, from the weighted mean of the shaded
                                       # samples' decoder inputs (:func:`shade_deferred`), not at every sample
 
@@ -138,6 +145,62 @@ def shade_deferred(field: SurfaceField, x: torch.Tensor, grad: torch.Tensor, ray
     return w_sum[:, None] * rgb + (1.0 - w_sum)[:, None] * background[None, :]
 
 
+def band_sections(sdf: torch.Tensor, band: float) -> torch.Tensor:
+    """(R, S) bool: the sections ``[z_i, z_{i+1}]`` whose end SDF values (``sdf`` (R, S) at the
+    depths ``z_i``, the last section's far end taken as its near one) straddle the zero level or
+    come within ``band`` (world units) of it. The others hold opacity below the logistic
+    density's tail at ``band`` (``band = k / s``: about ``4 exp(-k)`` of its peak)."""
+    end = torch.cat([sdf[:, 1:], sdf[:, -1:]], -1)
+    return (torch.minimum(sdf.abs(), end.abs()) < band) | ((sdf > 0) != (end > 0))
+
+
+def _composite(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor, dirs: torch.Tensor,
+               z: torch.Tensor, dists: torch.Tensor, keep: torch.Tensor, background: torch.Tensor,
+               cfg: RenderConfig, *, cos_anneal_ratio: float, create_graph: bool,
+               relax_radius: float | None = None, eikonal_only: torch.Tensor | None = None,
+               eikonal_only_weight: float = 1.0) -> dict[str, torch.Tensor]:
+    """Shade and composite the samples ``keep`` (R, S) bool at depths ``z`` (R, S) (section
+    mid-points) with section lengths ``dists`` (R, S) of R rays (origins, unit dirs (R, 3), world
+    frame); the other samples have no opacity. The outputs of :func:`render_rays`, the eikonal
+    term over the kept samples within ``relax_radius`` of the origin (all when None) and the
+    samples ``eikonal_only`` (R, S) bool (disjoint from ``keep``), which count
+    ``eikonal_only_weight`` times each in its mean and nowhere else."""
+    n_r = origins.shape[0]
+    ri, si = keep.nonzero(as_tuple=True)
+    d, zs = dirs[ri], z[ri, si]
+    x = origins[ri] + d * zs[:, None]
+    n_keep = x.shape[0]
+    if eikonal_only is not None:
+        ei, es = eikonal_only.nonzero(as_tuple=True)
+        x_all = torch.cat([x, origins[ei] + dirs[ei] * z[ei, es][:, None]])
+    else:
+        x_all = x
+    sdf, grad_all, feat = field.sdf_gradient(x_all, create_graph=create_graph)
+    sdf, grad, feat = sdf[:n_keep], grad_all[:n_keep], feat[:n_keep]
+    a = _neus_alpha(sdf, grad, d, dists[ri, si], inv_s, cos_anneal_ratio)
+    w = alpha_to_weights(torch.zeros(z.shape, dtype=a.dtype, device=z.device).index_put((ri, si), a))[ri, si]
+    zeros = torch.zeros(n_r, dtype=a.dtype, device=z.device)
+    weight_sum = zeros.index_add(0, ri, w)
+    unit_n = grad / grad.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    if cfg.deferred_shading:
+        color = shade_deferred(field, x, grad, dirs, feat, w, ri, background, cfg.min_shade_weight)
+    else:
+        rgb = shade(field, x, grad, d, feat, w, background, cfg.min_shade_weight)
+        color = (torch.zeros(n_r, 3, dtype=a.dtype, device=z.device).index_add(0, ri, w[:, None] * rgb)
+                 + (1.0 - weight_sum)[:, None] * background[None, :])
+    relax = (torch.ones_like(x_all[:, 0]) if relax_radius is None
+             else (x_all.norm(dim=-1) < relax_radius).to(grad.dtype))
+    if eikonal_only is not None:
+        relax[n_keep:] *= eikonal_only_weight
+    return {
+        "color": color,
+        "weight_sum": weight_sum,
+        "depth": zeros.index_add(0, ri, w * zs),
+        "normal": torch.zeros(n_r, 3, dtype=a.dtype, device=z.device).index_add(0, ri, w[:, None] * unit_n),
+        "eikonal": _eikonal(grad_all, relax),
+    }
+
+
 def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor, dirs: torch.Tensor,
                 background: torch.Tensor, cfg: RenderConfig, *, cos_anneal_ratio: float = 1.0,
                 perturb: bool = False, generator: torch.Generator | None = None,
@@ -147,7 +210,10 @@ def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor,
     Returns ``color`` (R, 3) linear, ``weight_sum`` (R,) opacity, ``depth`` (R,) expected depth
     along the ray, ``normal`` (R, 3) weighted unit normal, ``eikonal`` () mean (|grad f| - 1)^2
     over the shaded samples (hierarchical sampler: those inside 1.2 x the bounding sphere).
-    With ``occupancy`` the samples are marched through its occupied cells
+    With ``cfg.grad_band`` > 0 the hierarchical sampler shades only the sections within
+    ``grad_band / s`` of the zero level (:func:`band_sections`), and with ``create_graph`` its
+    eikonal mean also takes a random share ``cfg.grad_band_eikonal`` of the other samples (drawn
+    from ``generator``), each weighted by the inverse share. With ``occupancy`` the samples are marched through its occupied cells
     (:func:`render_rays_marched`), otherwise NeuS' hierarchical sampler is used."""
     if occupancy is not None:
         return render_rays_marched(field, inv_s, origins, dirs, background, cfg, occupancy,
@@ -161,6 +227,7 @@ def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor,
         far = torch.maximum(torch.minimum(far, far_b), near + 1e-4)
     n_r = origins.shape[0]
     z = stratified_depths(near, far, cfg.n_samples, perturb=perturb, generator=generator)
+    sdf = None
     if cfg.n_importance > 0 and cfg.up_sample_steps > 0:
         with torch.no_grad():
             pts = origins[:, None, :] + dirs[:, None, :] * z[..., None]
@@ -172,32 +239,18 @@ def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor,
                 sdf_new = field.sdf(pts_new.reshape(-1, 3)).reshape(n_r, -1)
                 z, sdf = merge_depths(z, sdf, z_new, sdf_new)
     dists = torch.cat([z[:, 1:] - z[:, :-1], ((far - near) / cfg.n_samples)[:, None]], -1)
-    mid_z = z + 0.5 * dists
-    pts = origins[:, None, :] + dirs[:, None, :] * mid_z[..., None]
-    n_s = pts.shape[1]
-    flat = pts.reshape(-1, 3)
-    dirs_s = dirs[:, None, :].expand(-1, n_s, -1).reshape(-1, 3)
-    sdf, grad, feat = field.sdf_gradient(flat, create_graph=create_graph)
-    alpha = _neus_alpha(sdf, grad, dirs_s, dists.reshape(-1), inv_s, cos_anneal_ratio).reshape(n_r, n_s)
-    weights = alpha_to_weights(alpha)
-    weight_sum = weights.sum(-1)
-    if cfg.deferred_shading:
-        ray = torch.arange(n_r, device=flat.device).repeat_interleave(n_s)
-        color = shade_deferred(field, flat, grad, dirs, feat, weights.reshape(-1), ray, background,
-                               cfg.min_shade_weight)
+    extra, extra_weight = None, 1.0
+    if cfg.grad_band > 0 and sdf is not None:
+        keep = band_sections(sdf, cfg.grad_band / float(inv_s.detach()))
+        if create_graph and cfg.grad_band_eikonal > 0:
+            # a random share of the other samples keeps the eikonal mean of all of them (unbiased)
+            draw = torch.rand(z.shape, generator=generator, device=z.device)
+            extra, extra_weight = ~keep & (draw < cfg.grad_band_eikonal), 1.0 / cfg.grad_band_eikonal
     else:
-        rgb = shade(field, flat, grad, dirs_s, feat, weights.reshape(-1), background, cfg.min_shade_weight
-                    ).reshape(n_r, n_s, 3)
-        color = (weights[..., None] * rgb).sum(1) + (1.0 - weight_sum)[:, None] * background[None, :]
-    relax = (flat.norm(dim=-1) < 1.2 * cfg.bound_radius).to(grad.dtype)
-    unit_n = (grad / grad.norm(dim=-1, keepdim=True).clamp_min(1e-9)).reshape(n_r, n_s, 3)
-    return {
-        "color": color,
-        "weight_sum": weight_sum,
-        "depth": (weights * mid_z).sum(-1),
-        "normal": (weights[..., None] * unit_n).sum(1),
-        "eikonal": _eikonal(grad, relax),
-    }
+        keep = torch.ones(z.shape, dtype=torch.bool, device=z.device)
+    return _composite(field, inv_s, origins, dirs, z + 0.5 * dists, dists, keep, background, cfg,
+                      cos_anneal_ratio=cos_anneal_ratio, create_graph=create_graph,
+                      relax_radius=1.2 * cfg.bound_radius, eikonal_only=extra, eikonal_only_weight=extra_weight)
 
 
 def render_rays_marched(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor, dirs: torch.Tensor,
@@ -231,24 +284,5 @@ def render_rays_marched(field: SurfaceField, inv_s: torch.Tensor, origins: torch
             alpha = torch.zeros(z.shape, device=z.device).index_put((ri, si), a)
             trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-7], -1), -1)[:, :-1]
             keep = keep & (trans > cfg.min_transmittance)                    # light still reaching the sample
-    ri, si = keep.nonzero(as_tuple=True)
-    x, d = pts[ri, si], dirs[ri]
-    sdf, grad, feat = field.sdf_gradient(x, create_graph=create_graph)
-    a = _neus_alpha(sdf, grad, d, torch.full_like(sdf, dt), inv_s, cos_anneal_ratio)
-    w = alpha_to_weights(torch.zeros(z.shape, dtype=a.dtype, device=z.device).index_put((ri, si), a))[ri, si]
-    zeros = torch.zeros(n_r, dtype=a.dtype, device=z.device)
-    weight_sum = zeros.index_add(0, ri, w)
-    unit_n = grad / grad.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-    if cfg.deferred_shading:
-        color = shade_deferred(field, x, grad, dirs, feat, w, ri, background, cfg.min_shade_weight)
-    else:
-        rgb = shade(field, x, grad, d, feat, w, background, cfg.min_shade_weight)
-        color = (torch.zeros(n_r, 3, dtype=a.dtype, device=z.device).index_add(0, ri, w[:, None] * rgb)
-                 + (1.0 - weight_sum)[:, None] * background[None, :])
-    return {
-        "color": color,
-        "weight_sum": weight_sum,
-        "depth": zeros.index_add(0, ri, w * z[ri, si]),
-        "normal": torch.zeros(n_r, 3, dtype=a.dtype, device=z.device).index_add(0, ri, w[:, None] * unit_n),
-        "eikonal": _eikonal(grad, torch.ones_like(sdf)),
-    }
+    return _composite(field, inv_s, origins, dirs, z, torch.full_like(z, dt), keep, background, cfg,
+                      cos_anneal_ratio=cos_anneal_ratio, create_graph=create_graph)
