@@ -163,6 +163,13 @@ def preset(name: str) -> TrainConfig:
         # faster trilinear kernels each scene's fit and mesh took 7.9-9.6 min alone on two threads at seed 0 (blocks
         # 0.404 % / 0.945, glossy 0.505 / 0.954, thin 0.374 / 0.977), thin's at seed 1 8.8 min (README "Geometry",
         # session 29)
+        # the gradient pass only within 10 / s of the zero level by the up-sampling's SDF, with a quarter of the
+        # other samples for the eikonal term (render.grad_band 10, grad_band_eikonal 0.25), and one radiance decode
+        # per ray (render.deferred_shading; both were off): geometry bench, 2000 steps, seeds 0 / 1 one thread two at
+        # a time, blocks Chamfer 0.407 / 0.416 %, NC 0.944 / 0.944, glossy 0.495 / 0.499 %, 0.955 / 0.957, thin 0.360
+        # / 0.375 %, 0.977 / 0.977 (session 29's preset: 0.404 / 0.402, 0.945 / 0.945; 0.505 / 0.506, 0.954 / 0.956;
+        # 0.374 / 0.369, 0.977 / 0.978); blocks alone on two threads fit 388 s against 555 (0.399 % / 0.945)
+        # (README "Geometry", session 30)
         return TrainConfig(preset="fast", iters=2000, batch_rays=2048, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
                            anneal_frac=0.1, eikonal_weight=0.03, eikonal_random_points=8192,
@@ -173,7 +180,7 @@ def preset(name: str) -> TrainConfig:
                            field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96),
                                              cubic_cells=True),
                            render=RenderConfig(n_samples=32, n_importance=32, up_sample_steps=2, sample_in_box=True,
-                                               min_shade_weight=1e-4))
+                                               min_shade_weight=1e-4, grad_band=10.0, deferred_shading=True))
     if name == "paper":
         return TrainConfig(preset="paper", iters=150_000, batch_rays=1024, lr=5e-4, lr_grid=5e-4, lr_sdf=5e-4,
                            field=FieldConfig(kind="mlp"), render=RenderConfig(64, 64, 4), val_every=5000,
