@@ -213,8 +213,9 @@ def render_rays(field: SurfaceField, inv_s: torch.Tensor, origins: torch.Tensor,
     With ``cfg.grad_band`` > 0 the hierarchical sampler shades only the sections within
     ``grad_band / s`` of the zero level (:func:`band_sections`), and with ``create_graph`` its
     eikonal mean also takes a random share ``cfg.grad_band_eikonal`` of the other samples (drawn
-    from ``generator``), each weighted by the inverse share. With ``occupancy`` the samples are marched through its occupied cells
-    (:func:`render_rays_marched`), otherwise NeuS' hierarchical sampler is used."""
+    from ``generator``), each weighted by the inverse share. With ``occupancy`` the samples are
+    marched through its occupied cells (:func:`render_rays_marched`), otherwise NeuS'
+    hierarchical sampler is used."""
     if occupancy is not None:
         return render_rays_marched(field, inv_s, origins, dirs, background, cfg, occupancy,
                                    cos_anneal_ratio=cos_anneal_ratio, perturb=perturb, generator=generator,
