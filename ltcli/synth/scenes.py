@@ -44,7 +44,7 @@ def cavity_boxes(name: str) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
     """The carved-out boxes of built-in scene ``name`` by kind, as (lo (3,), hi (3,)) corners in
     its world frame (the frame of ``gt_mesh``, before a dataset's normalization): only
     ``blocks`` has any. Few training pixels see into its holes and well, and those are darker
-    than the base's top, so the images barely constrain them (README "Geometry", session 28)."""
+    than the base's top, so the images barely constrain them (docs/geometry.md, session 28)."""
     if name != "blocks":
         return {}
     return {kind: [(BLOCKS_ORIGIN + VOXEL * np.array(lo), BLOCKS_ORIGIN + VOXEL * np.array(hi)) for lo, hi in boxes]
