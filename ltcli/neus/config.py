@@ -120,8 +120,8 @@ def preset(name: str) -> TrainConfig:
         # eikonal term's random points within 0.05 of the surface, projected onto it (was constant, rays'
         # surface points only): geometry bench, 2000 steps, blocks / glossy Chamfer 0.762 / 1.131 -> 0.584 /
         # 1.072 %, NC 0.920 / 0.911 -> 0.916 / 0.920, observed Chamfer 0.469 / 0.576 -> 0.448 / 0.471 %
-        # (glossy seed 1: 1.151 / 0.911 -> 0.976 / 0.917; thin level); lego make-bench 28.74 -> 29.35 dB (docs/geometry.md,
-        # session 19)
+        # (glossy seed 1: 1.151 / 0.911 -> 0.976 / 0.917; thin level); lego make-bench 28.74 -> 29.35 dB
+        # (docs/geometry.md, session 19)
         # the least-area prior on the surface no training camera faces, weight 0.01 (was off): geometry
         # bench, 2000 steps, blocks / glossy / thin Chamfer 0.584 / 1.072 / 1.028 -> 0.559 / 0.745 / 0.932 %,
         # NC 0.916 / 0.920 / 0.961 -> 0.925 / 0.921 / 0.960 (glossy seed 1: 0.976 -> 0.767 %) (docs/geometry.md,
