@@ -44,9 +44,9 @@ demo: setup
 # "l1" normal term are not yet timed on lego at 200x200). 4096 rays per step, 10000 steps (session 31:
 # 29.97 dB in 23.2 min; 3072 x 9500: 29.75 in 19.7; 2048 x 11000: 29.60 in 22.7; 1024 x 14000: 28.70
 # in 22.3; session 32: seeds 1, 2 29.74, 29.80; 12000 steps, 8192 x 8000, 16 color channels or color
-# levels of 64 and 128 nodes: 29.70-29.90), all SDF levels whatever the one validation view says (the
-# growth gate kept a 4096-ray fit at 64^3: 28.84 dB).
-LEGO_OVERRIDES := {"batch_rays": 4096, "grow_while_val_improves": false, "lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true, "field.cubic_cells": true, "eikonal_weight": 0.03, "eikonal_random_points": 2048, "hidden_area_weight": 0.01, "smooth_order": 1, "mask_opaque": 0.999, "mask_half_thickness": 0.0, "normal_smooth_norm": "l2"}
+# levels of 64 and 128 nodes: 29.70-29.90). The growth gate is on again since session 33, when the
+# validation view went to full size (at 100 px it had kept a 4096-ray fit at 64^3: 28.84 dB).
+LEGO_OVERRIDES := {"batch_rays": 4096, "lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true, "field.cubic_cells": true, "eikonal_weight": 0.03, "eikonal_random_points": 2048, "hidden_area_weight": 0.01, "smooth_order": 1, "mask_opaque": 0.999, "mask_half_thickness": 0.0, "normal_smooth_norm": "l2"}
 
 bench: setup
 	$(LTRACE) bench ingest

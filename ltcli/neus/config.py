@@ -63,7 +63,10 @@ class TrainConfig:
     occ_warmup: float = 0.1                   # ... SDF-based culling from this fraction of iters (hull only before)
     seed: int = 0
     val_every: int = 500
-    val_max_side: int = 100                   # validation renders are downscaled to this side
+    val_max_side: int = 400                   # validation renders are downscaled (block mean) to at most this side;
+                                              # one ray per downscaled pixel is aliased: lego at 100 px (was the
+                                              # default) scored 27.68 / 27.72 / 27.73 dB at steps 1500 / 2000 / 3000
+                                              # while its 200 px view rose 26.56 / 27.62 / 28.20 (docs/geometry.md)
     ckpt_every: int = 500
     patience: int = 0                         # early stop after this many validations without gain (0: off)
     grow_while_val_improves: bool = True      # a scheduled finer level is activated only if a validation since
