@@ -603,6 +603,7 @@ def test_a_downscaled_validation_view_is_aliased_so_the_preset_validates_at_full
 
     cam = scene.cameras(1, 64)[0]
     rgb, a = scene.render(cam)
+
     class SceneSphere(ExactSphere):                                                         # the scene's colors
         def radiance(self, x, normals, view_dirs, features):
             return 0.15 + 0.7 * (normals + 1) / 2
