@@ -61,13 +61,17 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _view_rays(view: View, max_side: int | None = None) -> ViewRays:
-    rgba = np.concatenate([view.rgb(), view.alpha()[..., None]], -1)
-    cam = view.camera
+def shrunk_view_rays(name: str, cam, rgba: np.ndarray, max_side: int | None = None) -> ViewRays:
+    """The rays of an (H, W, 4) linear RGBA view, shrunk by an integer block mean (and ``cam`` with
+    it) until its longer side is at most ``max_side`` (None: full size)."""
     n = 1 if max_side is None else max(1, int(np.ceil(max(cam.width, cam.height) / max_side)))
     if n > 1:
         rgba, cam = block_mean(rgba, n), cam.scaled(1.0 / n)
-    return ViewRays.from_camera(view.name, cam, rgba[..., :3], rgba[..., 3])
+    return ViewRays.from_camera(name, cam, rgba[..., :3], rgba[..., 3])
+
+
+def _view_rays(view: View, max_side: int | None = None) -> ViewRays:
+    return shrunk_view_rays(view.name, view.camera, np.concatenate([view.rgb(), view.alpha()[..., None]], -1), max_side)
 
 
 def _composited(views: list[ViewRays], bg: np.ndarray) -> bool:

@@ -22,7 +22,7 @@ from ltcli.neus.sampling import near_far_box, near_far_sphere, sample_pdf
 from ltcli.neus.model import NeuSModel
 from ltcli.neus.schedule import cos_anneal_ratio, lr_factor, sharpness_floor, smoothness_factor
 from ltcli.neus.trainer import MAX_MASK_OPAQUE, Trainer, mask_loss, mask_opaque_level
-from ltcli.neus.views import RayBank, ViewRays, render_view
+from ltcli.neus.views import RayBank, render_view
 
 
 class ExactSphere(SurfaceField):
@@ -599,10 +599,11 @@ def _tiny_cfg(iters: int, **kw) -> TrainConfig:
 
 
 def test_a_downscaled_validation_view_is_aliased_so_the_preset_validates_at_full_size():
-    from ltcli.datasets.load import block_mean
+    from stages.fit_surface import shrunk_view_rays
 
     cam = scene.cameras(1, 64)[0]
     rgb, a = scene.render(cam)
+    rgba = np.concatenate([rgb, a[..., None]], -1)
 
     class SceneSphere(ExactSphere):                                                         # the scene's colors
         def radiance(self, x, normals, view_dirs, features):
@@ -610,13 +611,13 @@ def test_a_downscaled_validation_view_is_aliased_so_the_preset_validates_at_full
 
     model = NeuSModel(SceneSphere(scene.RADIUS), init_variance=0.8)                         # s = e^8
     cfg = RenderConfig(64, 64, 4)
-    full = render_view(model, ViewRays.from_camera("v", cam, rgb, a), scene.WHITE, cfg, hits=False)["color"]
-    small = block_mean(np.concatenate([rgb, a[..., None]], -1), 2)                        # as fit-surface downscales
-    half = render_view(model, ViewRays.from_camera("v", cam.scaled(0.5), small[..., :3], small[..., 3]), scene.WHITE,
-                       cfg, hits=False)["color"]
+    views = [shrunk_view_rays("v", cam, rgba, side) for side in (64, 32)]                  # as fit-surface validates
+    full, half = (render_view(model, v, scene.WHITE, cfg, hits=False)["color"] for v in views)
+    small = views[1].rgb.numpy()                                                            # the 2 x 2 block mean
+    assert small.shape == (32, 32, 3)
     # the exact surface: one ray per pixel centre matches the full-size view; at half size the centre ray
     # misses what the block mean of four centres shows at the silhouette (measured 45.4 against 32.7 dB)
-    assert psnr(full, rgb) > 42.0 and psnr(half, small[..., :3]) < psnr(full, rgb) - 8.0
+    assert psnr(full, rgb) > 42.0 and psnr(half, small) < psnr(full, rgb) - 8.0
     assert preset("fast").val_max_side >= 200          # the built-in scenes (128 px) and lego at 200 px: full size
 
 
