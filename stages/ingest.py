@@ -30,6 +30,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from ltcli.cameras import Camera
 from ltcli.datasets import read_source
+from ltcli.datasets.common import evenly_spaced
 from ltcli.datasets.load import INTEGER_FORMATS, block_mean, load_gt, load_relit, load_view, write_preview
 from ltcli.datasets.normalize import Normalization, axes_meeting_point, mesh_sphere, visual_hull_sphere
 from ltcli.datasets.source import SPLITS, SourceScene, SourceView
@@ -122,8 +123,7 @@ def _subset(views: list[SourceView], n: int | None) -> list[SourceView]:
     if n is None or n >= len(views):
         return views
     order = sorted(views, key=lambda v: SPLITS.index(v.split))
-    idx = np.unique(np.linspace(0, len(order) - 1, n).round().astype(int))
-    return [order[i] for i in idx]
+    return [order[i] for i in evenly_spaced(len(order), n)]
 
 
 def _thumb(img: np.ndarray) -> np.ndarray:
@@ -222,7 +222,7 @@ def _write_payload(out: Path, scene: SourceScene, p: dict, metrics: dict,
         if c.width < 1 or c.height < 1:
             raise LtraceError(f"--downscale {ds} leaves no pixels of view {v.name}")
     (out / "images").mkdir()
-    show = set(np.unique(np.linspace(0, len(views) - 1, min(SHEET_VIEWS, len(views))).round().astype(int)).tolist())
+    show = set(evenly_spaced(len(views), SHEET_VIEWS).tolist())
 
     keep_masks = scene.normalization == "visual_hull"
 

@@ -15,6 +15,7 @@ import pytest
 import trimesh
 
 from ltcli.datasets import detect_format, read_source
+from ltcli.datasets.common import evenly_spaced
 from ltcli.datasets.load import decode_srgb, load_view, write_preview
 from ltcli.errors import LtraceError
 from ltcli.io import exr, images
@@ -320,3 +321,12 @@ def test_empty_and_unknown_folders_and_formats(tmp_path):
 def test_all_ngp_images_missing_is_refused(tmp_path):
     with pytest.raises(LtraceError, match="none of the 3 listed images exist"):
         read_source(make_ngp(tmp_path / "g", n=3, missing=3))
+
+
+def test_evenly_spaced_spans_the_whole_list():
+    """A camera path's subset keeps its ends and its even stride; asking for more than there
+    are gives every index once, and nothing gives nothing."""
+    assert evenly_spaced(192, 8).tolist() == [0, 27, 55, 82, 109, 136, 164, 191]   # stride 191 / 7 = 27.3
+    assert evenly_spaced(5, 9).tolist() == [0, 1, 2, 3, 4]
+    assert evenly_spaced(7, 1).tolist() == [0]
+    assert evenly_spaced(0, 4).size == 0 and evenly_spaced(4, 0).size == 0

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ltcli.cameras import focal_from_fov, from_opengl_c2w
-from ltcli.datasets.common import image_size, load_json, require, resolve_image
+from ltcli.datasets.common import evenly_spaced, image_size, load_json, require, resolve_image
 from ltcli.datasets.source import SPLITS, SourceScene, SourceView
 from ltcli.errors import LtraceError
 
@@ -61,7 +61,7 @@ def read(root: Path, seed: int = 0) -> SourceScene:
     have = {v.split for v in views}
     if "val" not in have and "test" in have:
         test = [v for v in views if v.split == "test"]
-        pick = np.unique(np.linspace(0, len(test) - 1, min(VAL_FROM_TEST, len(test) - 1)).round().astype(int)) if len(test) > 1 else []
+        pick = evenly_spaced(len(test), min(VAL_FROM_TEST, len(test) - 1))
         for j in pick:
             test[j].split = "val"
         notes.append(f"no transforms_val.json: {len(pick)} evenly spaced test views became the val split "

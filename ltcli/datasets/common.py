@@ -45,6 +45,14 @@ def resolve_image(root: Path, rel: str) -> Path | None:
     return None
 
 
+def evenly_spaced(n: int, k: int) -> np.ndarray:
+    """Indices of min(k, n) items evenly spaced over n in order, the first and the last
+    included (a camera path's views around the whole path, not one stretch of it)."""
+    if n <= 0 or k <= 0:
+        return np.zeros(0, dtype=int)
+    return np.unique(np.linspace(0, n - 1, min(k, n)).round().astype(int))
+
+
 def seeded_split(n: int, seed: int) -> list[str]:
     """Split labels for n views of a format without splits: a seeded random permutation gives
     max(1, round(n/8)) views each to val and test (when n >= 3), the rest to train."""

@@ -24,6 +24,7 @@ import numpy as np
 import scipy.ndimage
 
 from ltcli.cameras import Camera
+from ltcli.datasets.common import evenly_spaced
 from ltcli.errors import LtraceError
 
 HULL_RES = 64
@@ -124,7 +125,7 @@ def visual_hull_sphere(cams: list[Camera], masks: list[np.ndarray], res: int = H
     the cube around the axes' meeting point whose half size is the nearest camera distance."""
     if not cams or len(cams) != len(masks):
         raise LtraceError("visual hull needs one mask per camera")
-    pick = np.unique(np.linspace(0, len(cams) - 1, min(HULL_MAX_VIEWS, len(cams))).round().astype(int))
+    pick = evenly_spaced(len(cams), HULL_MAX_VIEWS)
     cams = [cams[i] for i in pick]
     fgs = [np.asarray(masks[i]) > MASK_THRESHOLD for i in pick]
     c0 = axes_meeting_point(cams)
