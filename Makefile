@@ -46,6 +46,9 @@ demo: setup
 # in 22.3; session 32: seeds 1, 2 29.74, 29.80; 12000 steps, 8192 x 8000, 16 color channels or color
 # levels of 64 and 128 nodes: 29.70-29.90). The growth gate is on again since session 33, when the
 # validation view went to full size (at 100 px it had kept a 4096-ray fit at 64^3: 28.84 dB).
+# Those numbers are the test split's first 8 views, one stretch of its camera path (29.84 dB where
+# all 192 test views give 31.45); since session 34 the lego benches score every test view (fewer
+# --test-views are spread evenly over the path: 48 of them give 31.48 dB on the same fit).
 LEGO_OVERRIDES := {"batch_rays": 4096, "lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true, "field.cubic_cells": true, "eikonal_weight": 0.03, "eikonal_random_points": 2048, "hidden_area_weight": 0.01, "smooth_order": 1, "mask_opaque": 0.999, "mask_half_thickness": 0.0, "normal_smooth_norm": "l2"}
 
 bench: setup
@@ -53,8 +56,8 @@ bench: setup
 	$(LTRACE) bench synth
 	$(LTRACE) bench visibility
 	$(LTRACE) bench relight --probe $(PROBES)/city.exr
-	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 4 --iters 2000
-	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 2 --iters 10000 --val-every 2000 \
+	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 4 --iters 2000 --test-views 192
+	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 2 --iters 10000 --val-every 2000 --test-views 192 \
 	  --set 'fit-surface.overrides=$(LEGO_OVERRIDES)'
 	$(LTRACE) bench geometry --json runs/bench/geometry.json
 

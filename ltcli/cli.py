@@ -161,7 +161,8 @@ def fit_surface_cmd(
     iters: Optional[int] = typer.Option(None, "--iters", min=1, help="Training steps (default: the preset's)."),
     batch_rays: Optional[int] = typer.Option(None, "--batch-rays", min=1, help="Rays per step (default: the preset's)."),
     val_every: Optional[int] = typer.Option(None, "--val-every", min=0, help="Validation render every N steps (0: off)."),
-    test_views: int = typer.Option(8, "--test-views", min=0, help="Test views rendered and scored at the end."),
+    test_views: int = typer.Option(8, "--test-views", min=0, help="Test views rendered and scored at the end, "
+                                   "evenly spaced over the test split."),
     test_curve: bool = typer.Option(False, "--test-curve", help="Also score the test views on the model saved at "
                                     "each validation (test_curve.json: test PSNR/SSIM by fit time)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the initialization and of every random draw."),
@@ -194,6 +195,8 @@ def bench_fit_surface_cmd(
     iters: Optional[int] = typer.Option(None, "--iters", min=1, help="Training steps (default: the preset's)."),
     batch_rays: Optional[int] = typer.Option(None, "--batch-rays", min=1),
     val_every: int = typer.Option(250, "--val-every", min=1, help="Validation PSNR every N steps (the time curve)."),
+    test_views: int = typer.Option(8, "--test-views", min=1, help="Test views scored at each validation, evenly spaced "
+                                   "over the test split (lego-400's has 192: a camera path twice round the object)."),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="torch and Numba threads (default: torch's, "
                                           "Numba's: the cores)."),
     overrides: Optional[list[str]] = typer.Option(None, "--set", help="fit-surface parameter fit-surface.KEY=VALUE (VALUE "
@@ -201,8 +204,9 @@ def bench_fit_surface_cmd(
                                                   "'fit-surface.overrides={\"render.deferred_shading\": true}'."),
     workspace: Optional[Path] = WorkspaceOpt,
 ) -> None:
-    """Fit a surface on a real scene: validation PSNR (one view) and test PSNR/SSIM (8 views) by fit
-    wall time; the test views are scored after the fit, on the model saved at each validation."""
+    """Fit a surface on a real scene: validation PSNR (one view) and test PSNR/SSIM (``--test-views``
+    views) by fit wall time; the test views are scored after the fit, on the model saved at each
+    validation."""
     import json
     import os
     import tempfile
@@ -227,7 +231,7 @@ def bench_fit_surface_cmd(
         ws = Workspace(workspace if workspace is not None else Path(tmp))
         ingest.run(ws, {"path": str(src), "downscale": downscale})
         art = fit_surface.run(ws, {"preset": preset, "iters": iters, "batch_rays": batch_rays,
-                                   "val_every": val_every, "test_views": 8, "test_curve": True,
+                                   "val_every": val_every, "test_views": test_views, "test_curve": True,
                                    **sets["fit-surface"]})
         history = json.loads((art.path / "history.json").read_text())
         m = art.metrics

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from ltcli.dataset import Dataset, View
+from ltcli.datasets.common import evenly_spaced
 from ltcli.datasets.load import block_mean
 from ltcli.errors import LtraceError
 from ltcli.io import exr
@@ -127,8 +128,9 @@ def _set_hull_prior(trainer: Trainer, cams, train: list[ViewRays]) -> bool:
 
 def _sources(p: dict) -> dict:
     """What the run depends on outside the workspace: the preset's definition (code), so a fit
-    made before a preset changed is not a cache hit for the changed one."""
-    return {"preset": digest(preset(p["preset"]).to_dict())}
+    made before a preset changed is not a cache hit for the changed one, and how the test views
+    are picked (before session 34 the split's first ``test_views``; now spread over it)."""
+    return {"preset": digest(preset(p["preset"]).to_dict()), "test_pick": "evenly_spaced"}
 
 
 def _resume_dir(ws: Workspace, p: dict, dataset: Artifact) -> Path:
@@ -191,7 +193,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
     if not train_v:
         raise LtraceError(f"{dataset.ref} has no train views")
     val_v = (ds.split("val") or ds.split("test"))[:1]
-    test_v = ds.split("test")[: int(p["test_views"])]
+    test_all = ds.split("test")
+    test_v = [test_all[i] for i in evenly_spaced(len(test_all), int(p["test_views"]))]
     device = _device(p["device"])
     bg = ds.background
     with ws.open_run("surface", p, inputs={"dataset": dataset}, sources=_sources(p), force=force) as run:

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import neus_sphere_scene as scene
+from ltcli.dataset import Dataset
 from ltcli.errors import LtraceError
 from ltcli.sdf.grid import GridSDF
 from ltcli.sdf.neural import load_surface_sdf
@@ -29,7 +30,6 @@ def sphere_ws(tmp_path_factory):
 
 
 def _norm(ws):
-    from ltcli.dataset import Dataset
     n = Dataset.from_workspace(ws).normalization
     return float(n["scale"]), np.asarray(n["center"], np.float64)
 
@@ -136,6 +136,9 @@ def test_the_test_curve_scores_the_model_saved_at_each_validation(sphere_ws):
     assert [c["step"] for c in curve] == [h["step"] for h in history if "val_psnr" in h] == [12, 20, 40]
     assert [c["wall_s"] for c in curve] == sorted({c["wall_s"] for c in curve})     # strictly increasing
     assert all(c["test_views"] == 2 for c in curve)
+    test_names = [v.name for v in Dataset.from_workspace(sphere_ws).split("test")]
+    scored = [m["view"] for m in json.loads((art.path / "test" / "metrics.json").read_text())]
+    assert len(test_names) == 8 and scored == [test_names[0], test_names[-1]]    # the split's ends, not its start
     assert curve[-1]["test_psnr"] == art.metrics["test_psnr"] and curve[-1]["test_ssim"] == art.metrics["test_ssim"]
     assert len({c["test_psnr"] for c in curve}) == 3
     assert json.loads((art.path / "test_curve.json").read_text()) == curve
