@@ -128,9 +128,8 @@ def _set_hull_prior(trainer: Trainer, cams, train: list[ViewRays]) -> bool:
 
 def _sources(p: dict) -> dict:
     """What the run depends on outside the workspace: the preset's definition (code), so a fit
-    made before a preset changed is not a cache hit for the changed one, and how the test views
-    are picked (before session 34 the split's first ``test_views``; now spread over it)."""
-    return {"preset": digest(preset(p["preset"]).to_dict()), "test_pick": "evenly_spaced"}
+    made before a preset changed is not a cache hit for the changed one."""
+    return {"preset": digest(preset(p["preset"]).to_dict())}
 
 
 def _resume_dir(ws: Workspace, p: dict, dataset: Artifact) -> Path:
