@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ltcli.cameras import Camera
 from ltcli.dataset import Dataset, View
 from ltcli.datasets.common import evenly_spaced
 from ltcli.datasets.load import block_mean
@@ -62,7 +63,7 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def shrunk_view_rays(name: str, cam, rgba: np.ndarray, max_side: int | None = None) -> ViewRays:
+def shrunk_view_rays(name: str, cam: Camera, rgba: np.ndarray, max_side: int | None = None) -> ViewRays:
     """The rays of an (H, W, 4) linear RGBA view, shrunk by an integer block mean (and ``cam`` with
     it) until its longer side is at most ``max_side`` (None: full size)."""
     n = 1 if max_side is None else max(1, int(np.ceil(max(cam.width, cam.height) / max_side)))
