@@ -86,7 +86,10 @@ def _composited(views: list[ViewRays], bg: np.ndarray) -> bool:
 
 
 def build_config(p: dict, train: list[ViewRays], cams, bg: np.ndarray) -> TrainConfig:
-    """The preset with the command's overrides, the color-loss mode and the grid box set."""
+    """The preset with the command's overrides, the color-loss mode and the grid box set. The
+    color loss covers every pixel when the images show the background outside their masks
+    (composited sources) and only the masked pixels otherwise (DTU's photos keep their backdrop),
+    unless the overrides name ``color_loss_on``."""
     cfg = preset(p["preset"])
     if p["iters"] is not None:
         cfg.iters = int(p["iters"])
@@ -107,7 +110,8 @@ def build_config(p: dict, train: list[ViewRays], cams, bg: np.ndarray) -> TrainC
             raise LtraceError(f"fit-surface: unknown override '{key}'")
         node[leaf] = val
     cfg = TrainConfig.from_dict(d)
-    cfg.color_loss_on = "all" if _composited(train, bg) else "mask"
+    if "color_loss_on" not in p["overrides"]:
+        cfg.color_loss_on = "all" if _composited(train, bg) else "mask"
     if cfg.field.kind == "grid" and "field.aabb" not in p["overrides"]:
         cfg.field.aabb = visual_hull_aabb(cams, [v.alpha.numpy() for v in train])
     return cfg

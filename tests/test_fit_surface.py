@@ -208,3 +208,17 @@ def test_a_changed_preset_definition_is_not_a_cache_hit(sphere_ws, monkeypatch):
     assert second.path != first.path and second.params == first.params
     assert json.loads((second.path / "config.json").read_text())["eikonal_weight"] == 2.0 * json.loads(
         (first.path / "config.json").read_text())["eikonal_weight"]
+
+
+def test_the_color_loss_covers_the_masks_of_uncomposited_photos_unless_overridden():
+    views = scene.views(3, 16)
+    photo = scene.views(3, 16)
+    for v in photo:                                  # a dark backdrop outside the mask, as DTU's photos
+        v.rgb[v.alpha < 0.5] = 0.05
+    cams = scene.cameras(3, 16)
+    bg = np.ones(3, np.float32)
+    p = {"preset": "fast", "iters": None, "batch_rays": None, "val_every": None, "seed": 0, "overrides": {}}
+    assert fit_surface.build_config(p, views, cams, bg).color_loss_on == "all"
+    assert fit_surface.build_config(p, photo, cams, bg).color_loss_on == "mask"
+    forced = {**p, "overrides": {"color_loss_on": "all"}}
+    assert fit_surface.build_config(forced, photo, cams, bg).color_loss_on == "all"
