@@ -93,6 +93,9 @@ def ingest_cmd(
     max_views: Optional[int] = typer.Option(None, "--max-views", min=1, help="Keep at most N views, evenly spaced over the splits."),
     background: str = typer.Option("white", "--background", help="white or black: what images with alpha are composited on."),
     seed: int = typer.Option(0, "--seed", help="Seed of the train/val/test split for formats without splits."),
+    holdout: Optional[int] = typer.Option(None, "--holdout", min=0, help="Views each for val and test in formats "
+                                          "without splits (DTU, instant-ngp; default max(1, round(views/8))); "
+                                          "0 trains on every view (no validation or test scores)."),
     force: bool = ForceOpt,
 ) -> None:
     """Read a dataset folder (Blender/NeRF-synthetic, NeRFactor, IDR/NeuS DTU, instant-ngp) into a dataset artifact."""
@@ -102,7 +105,7 @@ def ingest_cmd(
 
     ws = workspace_for_source(path, workspace)
     art = ingest.run(ws, {"path": path, "format": fmt, "downscale": downscale, "max_views": max_views,
-                          "background": background, "seed": seed, "force": force})
+                          "background": background, "seed": seed, "holdout": holdout, "force": force})
     set_current(ws)
     m = art.metrics
     typer.echo(f"{art.path}: {m['format']}, {m['views']} views (train {m['views_train']}, val {m['views_val']}, "
@@ -300,6 +303,8 @@ def bench_geometry_cmd(
     resolution: int = typer.Option(256, "--resolution", min=16, help="Marching-cubes samples per axis."),
     largest_component: bool = typer.Option(False, "--largest-component", help="Keep only the largest piece of each mesh."),
     dtu_downscale: int = typer.Option(8, "--dtu-downscale", min=1, help="Ingest downscale of DTU (8: 200x150)."),
+    dtu_holdout: int = typer.Option(0, "--dtu-holdout", min=0, help="DTU views each held out for val and test (0: the "
+                                    "mesh from all 13 images, no test PSNR; 2: the seeded 9/2/2 split)."),
     budget_min: float = typer.Option(10.0, "--budget-min", help="Target minutes of fit + mesh per scene (reported)."),
     overrides: Optional[list[str]] = typer.Option(None, "--set", help="Stage parameter STAGE.KEY=VALUE for fit-surface or "
                                                   "extract-mesh (VALUE read as JSON), as in `ltrace run`, e.g. --set "
@@ -326,7 +331,7 @@ def bench_geometry_cmd(
         raise LtraceError(f"--scenes: unknown {bad or scenes!r} (choose from {', '.join(SCENES)})")
     sets = _bench_overrides("bench geometry", overrides or [], ("fit-surface", "extract-mesh"))
     cfg = GeometryBenchConfig(preset=preset, iters=iters, resolution=resolution, largest_component=largest_component,
-                              dtu_downscale=dtu_downscale, budget_s=60.0 * budget_min, fit_params=sets["fit-surface"],
+                              dtu_downscale=dtu_downscale, dtu_holdout=dtu_holdout, budget_s=60.0 * budget_min, fit_params=sets["fit-surface"],
                               mesh_params=sets["extract-mesh"])
     _set_threads(threads)
     root = data or data_root()

@@ -9,7 +9,8 @@ observe (``observed_*``; the share of the GT surface that is). The stage functio
 
 Scenes: the built-in ``blocks``, ``thin``, ``glossy`` (100 train views at 128 x 128, the
 issue's setting) and ``dtu`` (``<data>/multiview/dtu_scan24*``, 13 images with masks, no
-ground-truth mesh: time and turntable only; its mesh keeps the largest connected piece of the
+ground-truth mesh: time and turntable only; fitted on all 13 images unless ``dtu_holdout`` holds
+some out for val and test, which gives a test PSNR; its mesh keeps the largest connected piece of the
 faces at least ``dtu_min_views`` training cameras see, unless ``--set extract-mesh.min_views=N``
 / ``extract-mesh.largest_component=false`` say otherwise).
 
@@ -56,6 +57,7 @@ class GeometryBenchConfig:
     resolution: int = 256
     largest_component: bool = False
     dtu_downscale: int = 8
+    dtu_holdout: int = 0                   # DTU views each for val and test: 0 fits the mesh on all 13 images
     dtu_min_views: int = 2                 # DTU's clean mesh: drop what fewer views see (its flecks go with
                                            # the largest piece)
     budget_s: float = 600.0
@@ -102,7 +104,7 @@ def bench_scene(name: str, ws: Workspace, data: Path, cfg: GeometryBenchConfig, 
     source, extra = scene_source(name, data)
     mesh_extra: dict[str, Any] = {}
     if name == "dtu":
-        extra = {"downscale": cfg.dtu_downscale}
+        extra = {"downscale": cfg.dtu_downscale, "holdout": cfg.dtu_holdout}
         mesh_extra = {"min_views": cfg.dtu_min_views, "largest_component": True}
     ds = ingest(ws, {"path": source, **extra})
     load = os.getloadavg()[0]

@@ -9,7 +9,9 @@ EXRs; ``gt/mesh.ply`` moved into the normalized frame; ``gt/light.exr`` the ligh
 grid; ``gt/probe.exr`` the full-resolution probe; ``gt/material.json``),
 and ``contact_sheet.png`` (views with their masks).
 
-Params (``schemas/dataset.v1.json``): path, format, downscale, max_views, background, seed.
+Params (``schemas/dataset.v1.json``): path, format, downscale, max_views, background, seed, and
+holdout when given (views each for val and test in formats without splits; absent by default, so
+that datasets ingested before it existed keep their cache key).
 Work: list views (reader), decode and write images on a 2-thread pool under a rich progress bar,
 find the normalization (reader's choice, see ``ltcli.datasets.normalize``), then write cameras
 and ground truth in the normalized frame.
@@ -30,7 +32,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from ltcli.cameras import Camera
 from ltcli.datasets import read_source
-from ltcli.datasets.common import evenly_spaced
+from ltcli.datasets.common import evenly_spaced, seeded_split
 from ltcli.datasets.load import INTEGER_FORMATS, block_mean, load_gt, load_relit, load_view, write_preview
 from ltcli.datasets.normalize import Normalization, axes_meeting_point, mesh_sphere, visual_hull_sphere
 from ltcli.datasets.source import SPLITS, SourceScene, SourceView
@@ -40,6 +42,7 @@ from ltcli.workspace import Artifact, Workspace
 
 BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
 DEFAULTS: dict[str, Any] = {"format": None, "downscale": 1, "max_views": None, "background": "white", "seed": 0}
+OPTIONAL: tuple[str, ...] = ("holdout",)  # params in the cache key only when given
 THREADS = 2
 SHEET_VIEWS = 24          # views shown on the contact sheet
 SHEET_TILE = 128          # thumbnail long side, pixels
@@ -48,7 +51,7 @@ SHEET_TILE = 128          # thumbnail long side, pixels
 def _params(params: dict) -> dict:
     """Defaults filled in and checked; ``path`` made absolute (``builtin:NAME`` kept)."""
     p = {**DEFAULTS, **{k: v for k, v in params.items() if v is not None or k == "path"}}
-    unknown = set(p) - set(DEFAULTS) - {"path"}
+    unknown = set(p) - set(DEFAULTS) - set(OPTIONAL) - {"path"}
     if unknown:
         raise LtraceError(f"ingest: unknown parameters {sorted(unknown)}")
     if not p.get("path"):
@@ -61,6 +64,8 @@ def _params(params: dict) -> dict:
         raise LtraceError(f"--downscale must be an integer >= 1, got {p['downscale']!r}")
     if p["max_views"] is not None and not (isinstance(p["max_views"], int) and p["max_views"] >= 1):
         raise LtraceError(f"--max-views must be an integer >= 1, got {p['max_views']!r}")
+    if "holdout" in p and not (isinstance(p["holdout"], int) and p["holdout"] >= 0):
+        raise LtraceError(f"--holdout must be an integer >= 0, got {p['holdout']!r}")
     return p
 
 
@@ -201,6 +206,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
     p = _params(params)
     root = _source_root(p["path"])
     scene = read_source(root, p["format"], seed=p["seed"])
+    if "holdout" in p:
+        _resplit(scene, p["holdout"], p["seed"])
     sources = {"folder": str(root.resolve()), "fingerprint": _fingerprint(root)}
     with ws.open_run("dataset", p, sources=sources, force=force) as run:
         if run.cached is not None:
@@ -209,6 +216,15 @@ def run(ws: Workspace, params: dict) -> Artifact:
         _write_payload(out, scene, p, run.metrics, run.timer)
     assert run.artifact is not None
     return run.artifact
+
+
+def _resplit(scene: SourceScene, holdout: int, seed: int) -> None:
+    """Give ``holdout`` views each to val and test (``common.seeded_split``, the same seed as the
+    reader's split), the rest to train; only for formats without splits of their own."""
+    if scene.split_source != "seeded":
+        raise LtraceError(f"--holdout applies to formats without splits (dtu, ngp); {scene.format} has its own")
+    for v, split in zip(scene.views, seeded_split(len(scene.views), seed, holdout)):
+        v.split = split
 
 
 def _write_payload(out: Path, scene: SourceScene, p: dict, metrics: dict,

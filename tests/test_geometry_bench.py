@@ -34,7 +34,8 @@ def test_table_rows_with_and_without_ground_truth():
 
 def test_dtu_mesh_is_the_largest_piece_of_what_two_views_see_and_sets_win(tmp_path):
     """The stage params bench_scene passes (fake stages record them): DTU gets min_views 2 and
-    the largest component, the built-ins neither, and ``--set extract-mesh.KEY`` overrides both."""
+    the largest component and is ingested with every image in train (holdout 0), the built-ins
+    neither, and ``--set extract-mesh.KEY`` overrides both."""
     from types import SimpleNamespace
     from ltcli.geometry_bench import bench_scene
     (tmp_path / "multiview" / "dtu_scan24_neus").mkdir(parents=True)
@@ -57,6 +58,7 @@ def test_dtu_mesh_is_the_largest_piece_of_what_two_views_see_and_sets_win(tmp_pa
         rec = bench_scene(scene, None, tmp_path, cfg, ingest, fit, extract)
         assert (calls[-1].get("min_views"), calls[-1]["largest_component"]) == expected
         assert rec["largest_component"] == expected[1]
+        assert calls[0].get("holdout") == (0 if scene == "dtu" else None)
 
 
 def test_cavity_regions_hold_blocks_holes_and_well_in_the_normalized_frame():

@@ -126,6 +126,25 @@ def test_dtu_ingest_uses_scale_mat(tmp_path):
     assert sum(len(ds.split(s)) for s in ("train", "val", "test")) == 4
 
 
+def test_holdout_sets_the_seeded_split_and_leaves_the_default_key_alone(tmp_path):
+    src = make_dtu(tmp_path / "d", n_images=6, n_cams=6)
+    ws = Workspace(tmp_path / "ws")
+    default = Dataset(ingest.run(ws, {"path": str(src)}))
+    assert [len(default.split(s)) for s in ("train", "val", "test")] == [4, 1, 1]
+    assert "holdout" not in default.params                     # datasets ingested before it stay current
+    assert ingest.run(ws, {"path": str(src), "holdout": None}).path == default.artifact.path   # a cache hit
+    same = _ingest(tmp_path / "c", src, holdout=1)                         # the default's count: the same views
+    assert {s: [v.name for v in same.split(s)] for s in ("val", "test")} == \
+        {s: [v.name for v in default.split(s)] for s in ("val", "test")}
+    every = _ingest(tmp_path / "d", src, holdout=0)
+    assert [len(every.split(s)) for s in ("train", "val", "test")] == [6, 0, 0]
+    two = _ingest(tmp_path / "e", src, holdout=2)
+    assert [len(two.split(s)) for s in ("train", "val", "test")] == [2, 2, 2]
+    with pytest.raises(LtraceError, match="--holdout 3: must be 0 to 2 for 6 views"):
+        _ingest(tmp_path / "f", src, holdout=3)
+    assert _no_artifact(tmp_path / "f" / "ws")
+
+
 def test_ngp_ingest_keeps_distortion_and_places_the_sphere(tmp_path):
     ds = _ingest(tmp_path, make_ngp(tmp_path / "g"))
     assert ds.metrics["distorted"] and ds.metrics["views"] == 4 and ds.metrics["notes"]
@@ -172,6 +191,8 @@ def test_truncated_png_exr_and_mismatched_images_leave_no_artifact(tmp_path):
     ({"max_views": 0}, "--max-views must be"),
     ({"format": "dtu"}, "cannot read"),
     ({"colour": 1}, "unknown parameters"),
+    ({"holdout": -1}, "--holdout must be an integer >= 0"),
+    ({"holdout": 1}, "--holdout applies to formats without splits"),
 ])
 def test_bad_params_are_refused(tmp_path, params, msg):
     src = make_blender(tmp_path / "b", {"train": 2})

@@ -53,13 +53,21 @@ def evenly_spaced(n: int, k: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(k, n)).round().astype(int))
 
 
-def seeded_split(n: int, seed: int) -> list[str]:
+def seeded_split(n: int, seed: int, holdout: int | None = None) -> list[str]:
     """Split labels for n views of a format without splits: a seeded random permutation gives
-    max(1, round(n/8)) views each to val and test (when n >= 3), the rest to train."""
+    ``holdout`` views each to val and test, the rest to train. ``holdout`` None: max(1,
+    round(n/8)) when n >= 3 (fewer views all train); 0: every view trains. At least one view must
+    stay in train."""
     labels = ["train"] * n
-    if n < 3:
-        return labels
-    k = max(1, int(round(n / 8)))
+    if holdout is None:
+        if n < 3:
+            return labels
+        k = max(1, int(round(n / 8)))
+    elif not 0 <= 2 * holdout < n:
+        raise LtraceError(f"--holdout {holdout}: must be 0 to {(n - 1) // 2} for {n} views "
+                          f"(at least one view stays in train)")
+    else:
+        k = holdout
     perm = np.random.default_rng(seed).permutation(n)
     for i in perm[:k]:
         labels[i] = "val"
