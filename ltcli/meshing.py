@@ -1,4 +1,5 @@
-"""Mesh extraction from an SDF: chunked sampling, marching cubes in slabs, normals, colors, turntable.
+"""Mesh extraction from an SDF: chunked sampling, marching cubes in slabs, normals, colors, turntable
+and renders from the dataset's cameras.
 
 Memory stays bounded whatever the resolution: the SDF is sampled one slab of x-slices at a
 time (``slab`` slices plus one shared slice), each slab is meshed by scikit-image's marching
@@ -24,7 +25,10 @@ import trimesh
 from scipy.ndimage import gaussian_filter
 from skimage.measure import marching_cubes
 
+from ltcli.cameras import Camera
 from ltcli.errors import LtraceError
+from ltcli.io.images import linear_to_srgb
+from ltcli.rays import camera_rays
 from ltcli.sdf.base import SDF
 
 
@@ -125,23 +129,47 @@ def vertex_colors(mesh: trimesh.Trimesh, radiance) -> np.ndarray:
     return np.concatenate([np.round(rgb * 255), np.full((len(rgb), 1), 255)], 1).astype(np.uint8)
 
 
+def _intersector(mesh: trimesh.Trimesh):
+    """Embree's ray intersector over ``mesh`` (trimesh's pure-Python one without embreex)."""
+    try:
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    except ImportError:  # pragma: no cover - embreex missing
+        from trimesh.ray.ray_triangle import RayMeshIntersector
+    return RayMeshIntersector(mesh)
+
+
+def _shade(mesh: trimesh.Trimesh, ray, origins: np.ndarray, dirs: np.ndarray, colors: np.ndarray | None) -> np.ndarray:
+    """(N, 3) sRGB-encoded floats in [0, 1] of N rays (origins, unit dirs (N, 3), mesh frame):
+    Lambert shading from a head light, of ``colors`` (V, 3) per vertex in [0, 1] or a grey of
+    0.8; white where a ray misses."""
+    img = np.ones((len(dirs), 3))
+    tri, idx = ray.intersects_id(origins, dirs, multiple_hits=False)[:2]
+    if len(tri):
+        n = mesh.face_normals[tri]
+        shade = np.abs((n * dirs[idx]).sum(-1))[:, None]
+        base = colors[mesh.faces[tri]].mean(1) if colors is not None else np.full((len(tri), 3), 0.8)
+        img[idx] = np.clip(base * (0.25 + 0.75 * shade), 0, 1)
+    return img
+
+
+def _vertex_rgb(mesh: trimesh.Trimesh) -> np.ndarray | None:
+    """(V, 3) vertex colors in [0, 1] (sRGB-encoded, as stored), or None when the mesh has none."""
+    if mesh.visual.kind != "vertex":
+        return None
+    return np.asarray(mesh.visual.vertex_colors[:, :3], np.float64) / 255.0
+
+
 def turntable(mesh: trimesh.Trimesh, n_views: int = 6, size: int = 256, elevation_deg: float = 25.0,
               up: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
     """A row of ``n_views`` renders (size, n_views * size, 3) sRGB-encoded floats in [0, 1],
     cameras orbiting the axis ``up`` (3,) (mesh frame; +Z by default) around the mesh's
     bounding-sphere centre, Lambert shading from a head light (vertex colors when the mesh has
     them, grey otherwise), white background."""
-    from trimesh.ray.ray_triangle import RayMeshIntersector as PyIntersector
-    try:
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
-    except ImportError:  # pragma: no cover - embreex missing
-        RayMeshIntersector = PyIntersector
     centre = mesh.bounding_sphere.primitive.center
     radius = float(mesh.bounding_sphere.primitive.radius)
     dist = radius / np.sin(np.radians(20.0))
-    ray = RayMeshIntersector(mesh)
-    has_color = mesh.visual.kind == "vertex"
-    colors = np.asarray(mesh.visual.vertex_colors[:, :3], np.float64) / 255.0 if has_color else None
+    ray = _intersector(mesh)
+    colors = _vertex_rgb(mesh)
     t = (np.arange(size) + 0.5) / size * 2 - 1
     px, py = np.meshgrid(t, -t)
     tan = np.tan(np.radians(20.0))
@@ -160,16 +188,27 @@ def turntable(mesh: trimesh.Trimesh, n_views: int = 6, size: int = 256, elevatio
         image_up = np.cross(right, fwd)
         d = fwd + tan * (px[..., None] * right + py[..., None] * image_up)
         d = (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(-1, 3)
-        o = np.broadcast_to(eye, d.shape)
-        img = np.ones((size * size, 3))
-        tri, idx = ray.intersects_id(o, d, multiple_hits=False)[:2]
-        if len(tri):
-            n = mesh.face_normals[tri]
-            shade = np.abs((n * d[idx]).sum(-1))[:, None]
-            base = colors[mesh.faces[tri]].mean(1) if has_color else np.full((len(tri), 3), 0.8)
-            img[idx] = np.clip(base * (0.25 + 0.75 * shade), 0, 1)
-        out.append(img.reshape(size, size, 3))
+        out.append(_shade(mesh, ray, np.broadcast_to(eye, d.shape), d, colors).reshape(size, size, 3))
     return np.concatenate(out, axis=1)
+
+
+def camera_views(mesh: trimesh.Trimesh, cameras: list[Camera], photos: list[np.ndarray]) -> np.ndarray:
+    """One row per camera (OpenCV, the mesh's frame) of three panels, each (H, W, 3) at that
+    camera's size: the mesh shaded grey, the mesh in its vertex colors (grey without them), both
+    lit from the camera, and ``photos[i]`` (H, W, 3) linear RGB; sRGB-encoded floats in [0, 1],
+    rows left-aligned on a white canvas of the widest row."""
+    ray = _intersector(mesh)
+    colors = _vertex_rgb(mesh)
+    rows = []
+    for cam, photo in zip(cameras, photos, strict=True):
+        if photo.shape[:2] != (cam.height, cam.width):
+            raise LtraceError(f"camera_views: photo {photo.shape[1]}x{photo.shape[0]} for a {cam.width}x{cam.height} camera")
+        o, d = camera_rays(cam, dtype=np.float64)
+        grey = _shade(mesh, ray, o, d, None).reshape(cam.height, cam.width, 3)
+        tint = grey if colors is None else _shade(mesh, ray, o, d, colors).reshape(cam.height, cam.width, 3)
+        rows.append(np.concatenate([grey, tint, linear_to_srgb(np.clip(photo, 0, 1))], axis=1))
+    width = max(r.shape[1] for r in rows)
+    return np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=1.0) for r in rows])
 
 
 def save_mesh_file(path: Path, mesh: trimesh.Trimesh) -> None:

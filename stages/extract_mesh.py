@@ -3,7 +3,9 @@
 Payload: ``mesh.<fmt>`` (normalized frame; vertex normals, optional vertex colors),
 ``mesh_original.<fmt>`` with ``original_units`` (the dataset's original frame and units),
 ``sdf_grid.npy`` (R^3 float32, [z, y, x], over [-1, 1]^3: ``ltcli.sdf.GridSDF(values, bound=1)``)
-with ``sdf_grid.json``, ``turntable.png``. Metrics against the dataset's ground-truth mesh
+with ``sdf_grid.json``, ``turntable.png``, and ``views.png``: the mesh from up to ``VIEW_ROWS``
+training cameras spread over the split (grey, in its vertex colors) beside their photos, at most
+``VIEW_SIDE`` px on a side. Metrics against the dataset's ground-truth mesh
 (``ltcli.metrics.mesh``) when it has one: over the whole meshes and, as ``observed_*``, over
 the surface the training cameras see (``observed_fraction_pred`` / ``_gt``: how much that is).
 With ``min_views`` N >= 1 the mesh keeps only the faces at least N training cameras see (an open
@@ -21,9 +23,12 @@ import trimesh
 
 from ltcli.cameras import cameras_up
 from ltcli.dataset import Dataset
+from ltcli.datasets.common import evenly_spaced
+from ltcli.datasets.load import shrink_to
 from ltcli.errors import LtraceError
 from ltcli.io.images import write_png
-from ltcli.meshing import extract_mesh, largest_component, sample_grid, save_mesh_file, turntable, vertex_colors
+from ltcli.meshing import (camera_views, extract_mesh, largest_component, sample_grid, save_mesh_file, turntable,
+                           vertex_colors)
 from ltcli.metrics.mesh import mesh_metrics
 from ltcli.metrics.observed import crop_to_observed
 from ltcli.sdf.neural import load_surface_sdf
@@ -35,6 +40,8 @@ DEFAULTS = {"resolution": 256, "grid_resolution": 128, "largest_component": Fals
             "min_views": 0,
             "format": "ply", "colors": True, "original_units": False}
 GRID_BOUND = 1.0
+VIEW_ROWS = 4           # training views in views.png
+VIEW_SIDE = 256         # ... each block-averaged to at most this many pixels on its longer side
 
 
 def _params(params: dict) -> dict:
@@ -65,7 +72,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
     stage, version = ds_ref.split("/")
     dataset = ws.get(stage, version)
     ds = Dataset(dataset)
-    train_cams = [v.camera for v in ds.split("train")]
+    train = ds.split("train")
+    train_cams = [v.camera for v in train]
     sdf = load_surface_sdf(surface.path)
     cfg = json.loads(surface.file("config.json").read_text())
     lo, hi = (np.array(c, np.float64) for c in cfg["field"]["aabb"]) if cfg["field"]["kind"] == "grid" else \
@@ -102,6 +110,11 @@ def run(ws: Workspace, params: dict) -> Artifact:
                                                        "lipschitz": sdf.lipschitz}))
         with run.timer("turntable"):
             write_png(out / "turntable.png", turntable(mesh, up=cameras_up(train_cams)), srgb_encode=False)
+        with run.timer("views"):
+            picks = [train[i] for i in evenly_spaced(len(train), VIEW_ROWS)]
+            shrunk = [shrink_to(v.rgb(), v.camera, VIEW_SIDE) for v in picks]
+            write_png(out / "views.png", camera_views(mesh, [c for _, c in shrunk], [im for im, _ in shrunk]),
+                      srgb_encode=False)
         run.metrics.update({"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces)),
                             "watertight": bool(mesh.is_watertight),
                             "components": int(len(mesh.split(only_watertight=False))),

@@ -22,7 +22,7 @@ import torch
 from ltcli.cameras import Camera
 from ltcli.dataset import Dataset, View
 from ltcli.datasets.common import evenly_spaced
-from ltcli.datasets.load import block_mean
+from ltcli.datasets.load import shrink_to
 from ltcli.errors import LtraceError
 from ltcli.io import exr
 from ltcli.io.images import write_png
@@ -66,9 +66,7 @@ def _device(name: str) -> torch.device:
 def shrunk_view_rays(name: str, cam: Camera, rgba: np.ndarray, max_side: int | None = None) -> ViewRays:
     """The rays of an (H, W, 4) linear RGBA view, shrunk by an integer block mean (and ``cam`` with
     it) until its longer side is at most ``max_side`` (None: full size)."""
-    n = 1 if max_side is None else max(1, int(np.ceil(max(cam.width, cam.height) / max_side)))
-    if n > 1:
-        rgba, cam = block_mean(rgba, n), cam.scaled(1.0 / n)
+    rgba, cam = shrink_to(rgba, cam, max_side)
     return ViewRays.from_camera(name, cam, rgba[..., :3], rgba[..., 3])
 
 

@@ -69,6 +69,9 @@ def test_fit_surface_and_extract_mesh_recover_the_sphere(sphere_ws):
     x = torch.from_numpy(c_n).float() + 0.9 * r_n * d[:200]
     assert torch.allclose(grid(x), sdf(x), atol=0.1 * r_n)
     assert (mesh_art.path / "turntable.png").is_file()
+    from ltcli.io.images import read_image
+    views = read_image(mesh_art.path / "views.png")               # 4 of the 12 training views, 24 px each
+    assert views.shape[:2] == (4 * 24, 3 * 24)
     seen_art = extract_mesh.run(sphere_ws, {"resolution": 48, "grid_resolution": 24, "min_views": 1})
     # 12 cameras from z = +0.9 to -0.7 of the view sphere: most of the surface is seen, not all
     assert 0.5 * mm["faces"] < seen_art.metrics["faces"] <= mm["faces"]

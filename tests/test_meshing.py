@@ -9,7 +9,7 @@ import trimesh
 
 from ltcli.cameras import Camera
 from ltcli.errors import LtraceError
-from ltcli.meshing import extract_mesh, largest_component, save_mesh_file, turntable, vertex_colors
+from ltcli.meshing import camera_views, extract_mesh, largest_component, save_mesh_file, turntable, vertex_colors
 from ltcli.sdf.base import SDF
 from ltcli.sdf.grid import GridSDF
 
@@ -139,6 +139,31 @@ def test_turntable_orbits_the_given_up_axis(up, tall):
         rows, cols = np.nonzero((view < 0.99).any(-1))
         h, w = rows.max() - rows.min(), cols.max() - cols.min()
         assert (h > 2 * w) if tall else (w > 2 * h)
+
+
+def test_camera_views_match_the_exact_silhouette_and_show_the_photo():
+    import neus_sphere_scene as scene
+
+    from ltcli.io.images import linear_to_srgb
+
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=scene.RADIUS)       # the scene's sphere, faceted
+    sphere.visual.vertex_colors = np.tile([255, 0, 0, 255], (len(sphere.vertices), 1)).astype(np.uint8)
+    cams = scene.cameras(2, 40)
+    cams[1] = cams[1].scaled(0.5)                                                      # rows of two sizes
+    photos = [scene.render(c)[0] for c in cams]
+    img = camera_views(sphere, cams, photos)
+    assert img.shape == (40 + 20, 3 * 40, 3)
+    for k, (cam, top) in enumerate(zip(cams, (0, 40))):
+        h, w = cam.height, cam.width
+        grey, tint, photo = (img[top:top + h, i * w:(i + 1) * w] for i in range(3))
+        hit = (grey < 0.999).any(-1)
+        exact = scene.render(cam)[1] > 0.5
+        assert (hit & exact).sum() / (hit | exact).sum() > 0.97                      # IoU with the exact sphere
+        assert np.allclose(grey[hit], grey[hit][:, :1]) and np.all(tint[hit][:, 1] == 0)   # grey; red
+        np.testing.assert_allclose(photo, linear_to_srgb(photos[k]), atol=1e-6)
+        assert np.all(img[top:top + h, 3 * w:] == 1.0)                                # padding of the narrow row
+    with pytest.raises(LtraceError, match="photo 40x40 for a 20x20 camera"):
+        camera_views(sphere, cams[1:], photos[:1])
 
 
 def test_cameras_up_is_the_mean_image_up():

@@ -66,6 +66,13 @@ def block_mean(img: np.ndarray, n: int) -> np.ndarray:
     return x.reshape(h // n, n, w // n, n, *x.shape[2:]).mean(axis=(1, 3)).astype(np.float32)
 
 
+def shrink_to(img: np.ndarray, cam: Camera, max_side: int | None) -> tuple[np.ndarray, Camera]:
+    """``img`` (H, W[, C]) at ``cam``'s size, block-averaged by the smallest integer N that brings
+    its longer side to at most ``max_side`` (None: N = 1), and ``cam`` scaled with it."""
+    n = 1 if max_side is None else max(1, int(np.ceil(max(cam.width, cam.height) / max_side)))
+    return (block_mean(img, n), cam.scaled(1.0 / n)) if n > 1 else (img, cam)
+
+
 def _linear_rgba(path: Path, expect: tuple[int, int] | None) -> tuple[np.ndarray, np.ndarray | None]:
     """(rgb (H,W,3) linear straight colour, alpha (H,W) or None) of one file; size checked
     against expect = (width, height)."""
