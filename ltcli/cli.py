@@ -331,8 +331,8 @@ def bench_geometry_cmd(
         raise LtraceError(f"--scenes: unknown {bad or scenes!r} (choose from {', '.join(SCENES)})")
     sets = _bench_overrides("bench geometry", overrides or [], ("fit-surface", "extract-mesh"))
     cfg = GeometryBenchConfig(preset=preset, iters=iters, resolution=resolution, largest_component=largest_component,
-                              dtu_downscale=dtu_downscale, dtu_holdout=dtu_holdout, budget_s=60.0 * budget_min, fit_params=sets["fit-surface"],
-                              mesh_params=sets["extract-mesh"])
+                              dtu_downscale=dtu_downscale, dtu_holdout=dtu_holdout, budget_s=60.0 * budget_min,
+                              fit_params=sets["fit-surface"], mesh_params=sets["extract-mesh"])
     _set_threads(threads)
     root = data or data_root()
     records = []

@@ -202,7 +202,8 @@ def camera_views(mesh: trimesh.Trimesh, cameras: list[Camera], photos: list[np.n
     rows = []
     for cam, photo in zip(cameras, photos, strict=True):
         if photo.shape[:2] != (cam.height, cam.width):
-            raise LtraceError(f"camera_views: photo {photo.shape[1]}x{photo.shape[0]} for a {cam.width}x{cam.height} camera")
+            raise LtraceError(f"camera_views: photo {photo.shape[1]}x{photo.shape[0]} for a "
+                              f"{cam.width}x{cam.height} camera")
         o, d = camera_rays(cam, dtype=np.float64)
         grey = _shade(mesh, ray, o, d, None).reshape(cam.height, cam.width, 3)
         tint = grey if colors is None else _shade(mesh, ray, o, d, colors).reshape(cam.height, cam.width, 3)

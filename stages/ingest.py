@@ -64,7 +64,7 @@ def _params(params: dict) -> dict:
         raise LtraceError(f"--downscale must be an integer >= 1, got {p['downscale']!r}")
     if p["max_views"] is not None and not (isinstance(p["max_views"], int) and p["max_views"] >= 1):
         raise LtraceError(f"--max-views must be an integer >= 1, got {p['max_views']!r}")
-    if "holdout" in p and not (isinstance(p["holdout"], int) and p["holdout"] >= 0):
+    if "holdout" in p and (isinstance(p["holdout"], bool) or not (isinstance(p["holdout"], int) and p["holdout"] >= 0)):
         raise LtraceError(f"--holdout must be an integer >= 0, got {p['holdout']!r}")
     return p
 

@@ -192,6 +192,7 @@ def test_truncated_png_exr_and_mismatched_images_leave_no_artifact(tmp_path):
     ({"format": "dtu"}, "cannot read"),
     ({"colour": 1}, "unknown parameters"),
     ({"holdout": -1}, "--holdout must be an integer >= 0"),
+    ({"holdout": True}, "--holdout must be an integer >= 0"),
     ({"holdout": 1}, "--holdout applies to formats without splits"),
 ])
 def test_bad_params_are_refused(tmp_path, params, msg):
