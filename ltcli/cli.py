@@ -277,7 +277,8 @@ def extract_mesh_cmd(
     from_: Optional[str] = typer.Option(None, "--from", help="Surface version, e.g. surface/v002 (default: newest current)."),
     force: bool = ForceOpt,
 ) -> None:
-    """Extract a mesh (marching cubes) and an SDF grid from the fitted surface."""
+    """Extract a mesh (marching cubes) and an SDF grid from the fitted surface, with a turntable PNG and the
+    mesh seen from training cameras beside their photos (views.png)."""
     from stages import extract_mesh
 
     ws = resolve_target(target, workspace)
