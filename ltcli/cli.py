@@ -94,8 +94,8 @@ def ingest_cmd(
     background: str = typer.Option("white", "--background", help="white or black: what images with alpha are composited on."),
     seed: int = typer.Option(0, "--seed", help="Seed of the train/val/test split for formats without splits."),
     holdout: Optional[int] = typer.Option(None, "--holdout", min=0, help="Views each for val and test in formats "
-                                          "without splits (DTU, instant-ngp; default max(1, round(views/8))); "
-                                          "0 trains on every view (no validation or test scores)."),
+                                          "without splits (DTU, instant-ngp; default max(1, round(views/8)), all train "
+                                          "under 3 views); 0 trains on every view (no validation or test scores)."),
     force: bool = ForceOpt,
 ) -> None:
     """Read a dataset folder (Blender/NeRF-synthetic, NeRFactor, IDR/NeuS DTU, instant-ngp) into a dataset artifact."""
@@ -345,7 +345,7 @@ def bench_geometry_cmd(
             json_out.write_text(json.dumps(records, indent=1))
     Console(width=160).print(results_table(records, cfg))
     for r in records:
-        typer.echo(f"{r['scene']}: turntable {r['turntable']}")
+        typer.echo(f"{r['scene']}: turntable {r['turntable']}, camera views {r['views']}")
         for kind, part in r.get("regions", {}).items():
             typer.echo(f"{r['scene']}: {kind}: {part['gt_share']:.1%} of the GT surface, {part['pred_share']:.1%} "
                        f"of the fitted one; {part['chamfer_l1_pct']:.3f} of the Chamfer % and "

@@ -130,7 +130,8 @@ def bench_scene(name: str, ws: Workspace, data: Path, cfg: GeometryBenchConfig, 
         "observed_normal_consistency": m.get("observed_normal_consistency"),
         "observed_fscore": m.get("observed_fscore"), "observed_fraction_gt": m.get("observed_fraction_gt"),
         "n_samples": m.get("n_samples"), "faces": m["faces"], "components": m.get("components"),
-        "turntable": str(mesh.path / "turntable.png"), "surface": surf.ref, "mesh": mesh.ref,
+        "turntable": str(mesh.path / "turntable.png"), "views": str(mesh.path / "views.png"),
+        "surface": surf.ref, "mesh": mesh.ref,
         "load_avg_start": load, "cpu_count": os.cpu_count(),
     }
     boxes = cavity_boxes(name)

@@ -129,21 +129,25 @@ def vertex_colors(mesh: trimesh.Trimesh, radiance) -> np.ndarray:
     return np.concatenate([np.round(rgb * 255), np.full((len(rgb), 1), 255)], 1).astype(np.uint8)
 
 
-def _intersector(mesh: trimesh.Trimesh):
-    """Embree's ray intersector over ``mesh`` (trimesh's pure-Python one without embreex)."""
+def _first_hits(mesh: trimesh.Trimesh, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(face index (K,), ray index (K,)) of the first face each of N rays (origins, dirs (N, 3),
+    mesh frame) meets, for the K rays that meet one: Embree's intersector, trimesh's pure-Python
+    one without embreex."""
     try:
         from trimesh.ray.ray_pyembree import RayMeshIntersector
     except ImportError:  # pragma: no cover - embreex missing
         from trimesh.ray.ray_triangle import RayMeshIntersector
-    return RayMeshIntersector(mesh)
+    tri, idx = RayMeshIntersector(mesh).intersects_id(origins, dirs, multiple_hits=False)[:2]
+    return np.asarray(tri, np.int64), np.asarray(idx, np.int64)
 
 
-def _shade(mesh: trimesh.Trimesh, ray, origins: np.ndarray, dirs: np.ndarray, colors: np.ndarray | None) -> np.ndarray:
-    """(N, 3) sRGB-encoded floats in [0, 1] of N rays (origins, unit dirs (N, 3), mesh frame):
-    Lambert shading from a head light, of ``colors`` (V, 3) per vertex in [0, 1] or a grey of
-    0.8; white where a ray misses."""
+def _shade(mesh: trimesh.Trimesh, hits: tuple[np.ndarray, np.ndarray], dirs: np.ndarray,
+           colors: np.ndarray | None) -> np.ndarray:
+    """(N, 3) sRGB-encoded floats in [0, 1] of N rays of unit ``dirs`` (N, 3) with their
+    :func:`_first_hits`: Lambert shading from a head light, of ``colors`` (V, 3) per vertex in
+    [0, 1] or a grey of 0.8; white where a ray misses."""
+    tri, idx = hits
     img = np.ones((len(dirs), 3))
-    tri, idx = ray.intersects_id(origins, dirs, multiple_hits=False)[:2]
     if len(tri):
         n = mesh.face_normals[tri]
         shade = np.abs((n * dirs[idx]).sum(-1))[:, None]
@@ -168,7 +172,6 @@ def turntable(mesh: trimesh.Trimesh, n_views: int = 6, size: int = 256, elevatio
     centre = mesh.bounding_sphere.primitive.center
     radius = float(mesh.bounding_sphere.primitive.radius)
     dist = radius / np.sin(np.radians(20.0))
-    ray = _intersector(mesh)
     colors = _vertex_rgb(mesh)
     t = (np.arange(size) + 0.5) / size * 2 - 1
     px, py = np.meshgrid(t, -t)
@@ -188,7 +191,8 @@ def turntable(mesh: trimesh.Trimesh, n_views: int = 6, size: int = 256, elevatio
         image_up = np.cross(right, fwd)
         d = fwd + tan * (px[..., None] * right + py[..., None] * image_up)
         d = (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(-1, 3)
-        out.append(_shade(mesh, ray, np.broadcast_to(eye, d.shape), d, colors).reshape(size, size, 3))
+        hits = _first_hits(mesh, np.broadcast_to(eye, d.shape), d)
+        out.append(_shade(mesh, hits, d, colors).reshape(size, size, 3))
     return np.concatenate(out, axis=1)
 
 
@@ -197,7 +201,8 @@ def camera_views(mesh: trimesh.Trimesh, cameras: list[Camera], photos: list[np.n
     camera's size: the mesh shaded grey, the mesh in its vertex colors (grey without them), both
     lit from the camera, and ``photos[i]`` (H, W, 3) linear RGB; sRGB-encoded floats in [0, 1],
     rows left-aligned on a white canvas of the widest row."""
-    ray = _intersector(mesh)
+    if not cameras or len(mesh.faces) == 0:
+        raise LtraceError("camera_views: needs at least one camera and a mesh with faces")
     colors = _vertex_rgb(mesh)
     rows = []
     for cam, photo in zip(cameras, photos, strict=True):
@@ -205,8 +210,9 @@ def camera_views(mesh: trimesh.Trimesh, cameras: list[Camera], photos: list[np.n
             raise LtraceError(f"camera_views: photo {photo.shape[1]}x{photo.shape[0]} for a "
                               f"{cam.width}x{cam.height} camera")
         o, d = camera_rays(cam, dtype=np.float64)
-        grey = _shade(mesh, ray, o, d, None).reshape(cam.height, cam.width, 3)
-        tint = grey if colors is None else _shade(mesh, ray, o, d, colors).reshape(cam.height, cam.width, 3)
+        hits = _first_hits(mesh, o, d)
+        grey = _shade(mesh, hits, d, None).reshape(cam.height, cam.width, 3)
+        tint = grey if colors is None else _shade(mesh, hits, d, colors).reshape(cam.height, cam.width, 3)
         rows.append(np.concatenate([grey, tint, linear_to_srgb(np.clip(photo, 0, 1))], axis=1))
     width = max(r.shape[1] for r in rows)
     return np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=1.0) for r in rows])

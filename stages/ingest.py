@@ -64,8 +64,11 @@ def _params(params: dict) -> dict:
         raise LtraceError(f"--downscale must be an integer >= 1, got {p['downscale']!r}")
     if p["max_views"] is not None and not (isinstance(p["max_views"], int) and p["max_views"] >= 1):
         raise LtraceError(f"--max-views must be an integer >= 1, got {p['max_views']!r}")
-    if "holdout" in p and (isinstance(p["holdout"], bool) or not (isinstance(p["holdout"], int) and p["holdout"] >= 0)):
-        raise LtraceError(f"--holdout must be an integer >= 0, got {p['holdout']!r}")
+    if "holdout" in p:
+        if isinstance(p["holdout"], bool) or not (isinstance(p["holdout"], int) and p["holdout"] >= 0):
+            raise LtraceError(f"--holdout must be an integer >= 0, got {p['holdout']!r}")
+        if str(p["path"]).startswith("builtin:"):          # refused before the scene is synthesized
+            raise LtraceError("--holdout applies to formats without splits (dtu, ngp); built-in scenes have their own")
     return p
 
 
@@ -206,31 +209,33 @@ def run(ws: Workspace, params: dict) -> Artifact:
     p = _params(params)
     root = _source_root(p["path"])
     scene = read_source(root, p["format"], seed=p["seed"])
+    views = _subset(scene.views, p["max_views"])
     if "holdout" in p:
-        _resplit(scene, p["holdout"], p["seed"])
+        _resplit(scene, views, p["holdout"], p["seed"])
     sources = {"folder": str(root.resolve()), "fingerprint": _fingerprint(root)}
     with ws.open_run("dataset", p, sources=sources, force=force) as run:
         if run.cached is not None:
             return run.cached
         out = run.dir
-        _write_payload(out, scene, p, run.metrics, run.timer)
+        _write_payload(out, scene, views, p, run.metrics, run.timer)
     assert run.artifact is not None
     return run.artifact
 
 
-def _resplit(scene: SourceScene, holdout: int, seed: int) -> None:
-    """Give ``holdout`` views each to val and test (``common.seeded_split``, the same seed as the
-    reader's split), the rest to train; only for formats without splits of their own."""
+def _resplit(scene: SourceScene, views: list[SourceView], holdout: int, seed: int) -> None:
+    """Give ``holdout`` of the kept ``views`` each to val and test (``common.seeded_split``, the
+    same seed as the reader's split), the rest to train; only for formats without splits of their
+    own. After ``--max-views``, so the counts hold for what is ingested."""
     if scene.split_source != "seeded":
         raise LtraceError(f"--holdout applies to formats without splits (dtu, ngp); {scene.format} has its own")
-    for v, split in zip(scene.views, seeded_split(len(scene.views), seed, holdout)):
+    for v, split in zip(views, seeded_split(len(views), seed, holdout)):
         v.split = split
 
 
-def _write_payload(out: Path, scene: SourceScene, p: dict, metrics: dict,
+def _write_payload(out: Path, scene: SourceScene, views: list[SourceView], p: dict, metrics: dict,
                    timer: Callable[[str], AbstractContextManager[None]]) -> None:
-    """Decode, normalize and write every payload file of the dataset artifact into ``out``."""
-    views = _subset(scene.views, p["max_views"])
+    """Decode, normalize and write every payload file of the dataset artifact into ``out``:
+    ``views``, the ones of ``scene`` that ``--max-views`` keeps."""
     ds = p["downscale"]
     bg = np.asarray(BACKGROUNDS[p["background"]], np.float32)
     cams = [v.camera.scaled(1.0 / ds) if ds > 1 else v.camera for v in views]

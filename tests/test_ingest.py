@@ -140,9 +140,11 @@ def test_holdout_sets_the_seeded_split_and_leaves_the_default_key_alone(tmp_path
     assert [len(every.split(s)) for s in ("train", "val", "test")] == [6, 0, 0]
     two = _ingest(tmp_path / "e", src, holdout=2)
     assert [len(two.split(s)) for s in ("train", "val", "test")] == [2, 2, 2]
-    with pytest.raises(LtraceError, match="--holdout 3: must be 0 to 2 for 6 views"):
+    with pytest.raises(LtraceError, match="holdout 3: must be 0 to 2 for 6 views"):
         _ingest(tmp_path / "f", src, holdout=3)
     assert _no_artifact(tmp_path / "f" / "ws")
+    thinned = _ingest(tmp_path / "g", src, holdout=1, max_views=4)                # counted after --max-views
+    assert [len(thinned.split(s)) for s in ("train", "val", "test")] == [2, 1, 1]
 
 
 def test_ngp_ingest_keeps_distortion_and_places_the_sphere(tmp_path):
@@ -193,6 +195,7 @@ def test_truncated_png_exr_and_mismatched_images_leave_no_artifact(tmp_path):
     ({"colour": 1}, "unknown parameters"),
     ({"holdout": -1}, "--holdout must be an integer >= 0"),
     ({"holdout": True}, "--holdout must be an integer >= 0"),
+    ({"path": "builtin:blocks", "holdout": 1}, "built-in scenes have their own"),
     ({"holdout": 1}, "--holdout applies to formats without splits"),
 ])
 def test_bad_params_are_refused(tmp_path, params, msg):

@@ -164,6 +164,21 @@ def test_camera_views_match_the_exact_silhouette_and_show_the_photo():
         assert np.all(img[top:top + h, 3 * w:] == 1.0)                                # padding of the narrow row
     with pytest.raises(LtraceError, match="photo 40x40 for a 20x20 camera"):
         camera_views(sphere, cams[1:], photos[:1])
+    with pytest.raises(LtraceError, match="at least one camera"):
+        camera_views(sphere, [], [])
+
+
+def test_camera_views_put_an_off_centre_ball_where_the_camera_projects_it():
+    import neus_sphere_scene as scene
+
+    centre = np.array([0.3, -0.2, 0.25])                                 # right of and above the aim point
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    ball.apply_translation(centre)
+    for cam in scene.cameras(3, 64):
+        img = camera_views(ball, [cam], [np.zeros((64, 64, 3), np.float32)])[:, :64]
+        rows, cols = np.nonzero((img < 0.999).any(-1))
+        uv, _ = cam.project(centre[None])
+        np.testing.assert_allclose([cols.mean() + 0.5, rows.mean() + 0.5], uv[0], atol=0.5)   # pixel centres
 
 
 def test_cameras_up_is_the_mean_image_up():

@@ -64,7 +64,7 @@ def seeded_split(n: int, seed: int, holdout: int | None = None) -> list[str]:
             return labels
         k = max(1, int(round(n / 8)))
     elif not 0 <= 2 * holdout < n:
-        raise LtraceError(f"--holdout {holdout}: must be 0 to {(n - 1) // 2} for {n} views "
+        raise LtraceError(f"holdout {holdout}: must be 0 to {(n - 1) // 2} for {n} views "
                           f"(at least one view stays in train)")
     else:
         k = holdout
