@@ -131,13 +131,9 @@ def vertex_colors(mesh: trimesh.Trimesh, radiance) -> np.ndarray:
 
 def _first_hits(mesh: trimesh.Trimesh, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(face index (K,), ray index (K,)) of the first face each of N rays (origins, dirs (N, 3),
-    mesh frame) meets, for the K rays that meet one: Embree's intersector, trimesh's pure-Python
-    one without embreex."""
-    try:
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
-    except ImportError:  # pragma: no cover - embreex missing
-        from trimesh.ray.ray_triangle import RayMeshIntersector
-    tri, idx = RayMeshIntersector(mesh).intersects_id(origins, dirs, multiple_hits=False)[:2]
+    mesh frame) meets, for the K rays that meet one: the mesh's cached ``mesh.ray`` intersector
+    (Embree's; trimesh's pure-Python one without embreex), built once per mesh."""
+    tri, idx = mesh.ray.intersects_id(origins, dirs, multiple_hits=False)[:2]
     return np.asarray(tri, np.int64), np.asarray(idx, np.int64)
 
 
