@@ -43,6 +43,7 @@ from ltcli.workspace import Artifact, Workspace
 BACKGROUNDS = {"white": (1.0, 1.0, 1.0), "black": (0.0, 0.0, 0.0)}
 DEFAULTS: dict[str, Any] = {"format": None, "downscale": 1, "max_views": None, "background": "white", "seed": 0}
 OPTIONAL: tuple[str, ...] = ("holdout",)  # params in the cache key only when given
+HOLDOUT_FORMATS = "--holdout applies to formats without splits (dtu, ngp)"
 THREADS = 2
 SHEET_VIEWS = 24          # views shown on the contact sheet
 SHEET_TILE = 128          # thumbnail long side, pixels
@@ -68,7 +69,7 @@ def _params(params: dict) -> dict:
         if isinstance(p["holdout"], bool) or not (isinstance(p["holdout"], int) and p["holdout"] >= 0):
             raise LtraceError(f"--holdout must be an integer >= 0, got {p['holdout']!r}")
         if str(p["path"]).startswith("builtin:"):          # refused before the scene is synthesized
-            raise LtraceError("--holdout applies to formats without splits (dtu, ngp); built-in scenes have their own")
+            raise LtraceError(f"{HOLDOUT_FORMATS}; built-in scenes have their own")
     return p
 
 
@@ -227,7 +228,7 @@ def _resplit(scene: SourceScene, views: list[SourceView], holdout: int, seed: in
     same seed as the reader's split), the rest to train; only for formats without splits of their
     own. After ``--max-views``, so the counts hold for what is ingested."""
     if scene.split_source != "seeded":
-        raise LtraceError(f"--holdout applies to formats without splits (dtu, ngp); {scene.format} has its own")
+        raise LtraceError(f"{HOLDOUT_FORMATS}; {scene.format} has its own")
     for v, split in zip(views, seeded_split(len(views), seed, holdout)):
         v.split = split
 

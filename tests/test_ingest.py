@@ -127,23 +127,23 @@ def test_dtu_ingest_uses_scale_mat(tmp_path):
 
 
 def test_holdout_sets_the_seeded_split_and_leaves_the_default_key_alone(tmp_path):
-    src = make_dtu(tmp_path / "d", n_images=6, n_cams=6)
+    src = make_dtu(tmp_path / "src", n_images=6, n_cams=6)
     ws = Workspace(tmp_path / "ws")
     default = Dataset(ingest.run(ws, {"path": str(src)}))
     assert [len(default.split(s)) for s in ("train", "val", "test")] == [4, 1, 1]
     assert "holdout" not in default.params                     # datasets ingested before it stay current
     assert ingest.run(ws, {"path": str(src), "holdout": None}).path == default.artifact.path   # a cache hit
-    same = _ingest(tmp_path / "c", src, holdout=1)                         # the default's count: the same views
+    same = _ingest(tmp_path / "k1", src, holdout=1)                         # the default's count: the same views
     assert {s: [v.name for v in same.split(s)] for s in ("val", "test")} == \
         {s: [v.name for v in default.split(s)] for s in ("val", "test")}
-    every = _ingest(tmp_path / "d", src, holdout=0)
+    every = _ingest(tmp_path / "k0", src, holdout=0)
     assert [len(every.split(s)) for s in ("train", "val", "test")] == [6, 0, 0]
-    two = _ingest(tmp_path / "e", src, holdout=2)
+    two = _ingest(tmp_path / "k2", src, holdout=2)
     assert [len(two.split(s)) for s in ("train", "val", "test")] == [2, 2, 2]
     with pytest.raises(LtraceError, match="holdout 3: must be 0 to 2 for 6 views"):
-        _ingest(tmp_path / "f", src, holdout=3)
-    assert _no_artifact(tmp_path / "f" / "ws")
-    thinned = _ingest(tmp_path / "g", src, holdout=1, max_views=4)                # counted after --max-views
+        _ingest(tmp_path / "k3", src, holdout=3)
+    assert _no_artifact(tmp_path / "k3" / "ws")
+    thinned = _ingest(tmp_path / "k1m4", src, holdout=1, max_views=4)                # counted after --max-views
     assert [len(thinned.split(s)) for s in ("train", "val", "test")] == [2, 1, 1]
 
 
