@@ -129,10 +129,13 @@ def _set_hull_prior(trainer: Trainer, cams, train: list[ViewRays]) -> bool:
     return True
 
 
+HULL_PRIOR_METHOD = "silhouette-cones"     # hull_signed_distance's method (until session 37: a distance transform)
+
+
 def _sources(p: dict) -> dict:
-    """What the run depends on outside the workspace: the preset's definition (code), so a fit
-    made before a preset changed is not a cache hit for the changed one."""
-    return {"preset": digest(preset(p["preset"]).to_dict())}
+    """What the run depends on outside the workspace: the preset's definition and the hull
+    prior's method (code), so a fit made before either changed is not a cache hit."""
+    return {"preset": digest(preset(p["preset"]).to_dict()), "hull_prior": HULL_PRIOR_METHOD}
 
 
 def _resume_dir(ws: Workspace, p: dict, dataset: Artifact) -> Path:

@@ -878,8 +878,9 @@ def test_visual_hull_box_contains_the_sphere_and_is_tight():
 
 def test_visual_hull_signed_distance_approximates_the_sphere_and_refuses_uninformative_masks():
     """The hull of a sphere of radius 0.5 seen by 24 cameras is a slightly larger convex body:
-    its signed distance is negative inside, positive outside, and within ~1.5 node spacings of
-    |x| - 0.5 near the surface; all-one masks carve nothing (None)."""
+    its signed distance is negative inside, positive outside, and within half a node spacing of
+    |x| - 0.5 near the surface (a distance transform of the carved nodes, the method before the
+    silhouette cones, was off by 0.58 of one); all-one masks carve nothing (None)."""
     from ltcli.neus.bounds import hull_signed_distance
     from ltcli.fields.grid import GridField
 
@@ -891,9 +892,61 @@ def test_visual_hull_signed_distance_approximates_the_sphere_and_refuses_uninfor
     true = np.linalg.norm(nodes, axis=1) - 0.5
     h = 1.6 / 32
     near = np.abs(true) < 0.1
-    assert np.abs(sdf[near] - true[near]).max() < 1.5 * h
+    assert np.abs(sdf[near] - true[near]).max() < 0.5 * h
     assert (sdf[true < -0.15] < 0).all() and (sdf[true > 0.15] > 0).all()
     field.set_prior(torch.from_numpy(sdf))
     x = torch.from_numpy(nodes[near]).float()
     assert torch.allclose(field.sdf(x), torch.from_numpy(sdf[near]), atol=1e-5)   # the field is the prior
     assert hull_signed_distance(cams, [np.ones_like(a) for a in alphas], nodes, 33) is None
+
+
+def _cube_alpha(cam, half: float) -> np.ndarray:
+    """Exact silhouette (H, W) in {0, 1} of the cube [-half, half]^3 (one ray per pixel centre)."""
+    from ltcli.rays import camera_rays
+
+    o, d = camera_rays(cam, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (-half - o) / d, (half - o) / d
+    near, far = np.nanmax(np.minimum(t1, t2), 1), np.nanmin(np.maximum(t1, t2), 1)
+    return (far > near).reshape(cam.height, cam.width).astype(np.float32)
+
+
+def test_visual_hull_signed_distance_puts_a_cubes_faces_where_the_silhouettes_do():
+    """A cube of half size 0.35 seen by 48 cameras: the prior field (the hull's signed distance
+    at 33^3 nodes, trilinear) is zero at the face centres within a tenth of a node spacing, and
+    rounds the edges by less than a third of one, unsmoothed: the zero level follows the
+    silhouettes' edges. A distance transform of the carved nodes (the method before) puts the
+    faces 0.5 node spacings off unsmoothed, and 0.2-0.3 off with the edges 0.9-1.2 inside after
+    its one-node smoothing."""
+    from ltcli.neus.bounds import hull_signed_distance
+    from ltcli.fields.grid import GridField
+
+    cams = scene.cameras(48, 64)
+    field = GridField(torch.tensor([[-0.8] * 3, [0.8] * 3]), (8,), (8,), prior_resolution=33)
+    nodes = field.prior_nodes().numpy().astype(np.float64)
+    h = 1.6 / 32
+    field.set_prior(torch.from_numpy(hull_signed_distance(cams, [_cube_alpha(c, 0.35) for c in cams], nodes, 33,
+                                                          smooth=0.0)))
+    faces = torch.tensor([[0.0, 0.35, 0.0], [0.1, 0.0, 0.35], [-0.35, 0.05, -0.1]])
+    edges = torch.tensor([[0.0, 0.35, 0.35], [0.35, 0.35, 0.1], [0.2, -0.35, 0.35]])
+    with torch.no_grad():
+        assert field.sdf(faces).abs().max() < 0.1 * h
+        assert field.sdf(edges).abs().max() < 0.33 * h
+
+
+def test_silhouette_distance_is_the_signed_distance_to_an_antialiased_edge():
+    """A straight edge box-filtered into a 40 x 40 alpha: at its antialiased pixels the signed
+    distance is the coverage's offset, within 0.05 px of the edge's true distance; elsewhere
+    within a pixel (distances to pixel centres), negative inside."""
+    from ltcli.neus.bounds import silhouette_distance
+
+    yy, xx = np.mgrid[0:40, 0:40] + 0.5
+    n, c = np.array([np.cos(0.3), np.sin(0.3)]), 20.3
+    off = (np.arange(16) + 0.5) / 16 - 0.5
+    alpha = np.mean([(xx + dx) * n[0] + (yy + dy) * n[1] < c for dx in off for dy in off], axis=0)
+    true = xx * n[0] + yy * n[1] - c
+    d = silhouette_distance(alpha)
+    edge = (alpha > 0.02) & (alpha < 0.98)
+    assert edge.sum() > 40 and np.abs(d - true)[edge].max() < 0.05
+    assert np.abs(d - true).max() < 1.0
+    assert (np.sign(d) == np.sign(true))[np.abs(true) > 0.5].all()

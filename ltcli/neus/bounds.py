@@ -57,24 +57,58 @@ def hull_occupancy_prior(cameras: list[Camera], alphas: list[np.ndarray], aabb, 
     return m.reshape(-1)
 
 
+def silhouette_distance(alpha: np.ndarray, level: float = 0.5) -> np.ndarray:
+    """(H, W) signed distance in pixels from each pixel centre to the boundary of the silhouette
+    ``alpha > level`` (< 0 inside): half a pixel less than the distance to the nearest pixel
+    centre across it, and at antialiased pixels (alpha strictly between 0.02 and 0.98)
+    ``level - alpha``, the offset of a straight edge whose box-filtered coverage is alpha
+    (-inf everywhere for a silhouette that fills the image, +inf for an empty one)."""
+    from scipy.ndimage import distance_transform_edt
+    inside = alpha > level
+    if inside.all() or not inside.any():
+        return np.full(alpha.shape, -np.inf if inside.all() else np.inf)
+    d = np.where(inside, 0.5 - distance_transform_edt(inside), distance_transform_edt(~inside) - 0.5)
+    edge = (alpha > 0.02) & (alpha < 0.98)
+    d[edge] = np.clip(level - alpha[edge], -0.5, 0.5)
+    return d
+
+
 def hull_signed_distance(cameras: list[Camera], alphas: list[np.ndarray], nodes: np.ndarray, res: int, *,
-                         threshold: float = 0.05, smooth: float = 1.0, max_fill: float = 0.9) -> np.ndarray | None:
+                         level: float = 0.5, smooth: float = 1.0, max_fill: float = 0.9) -> np.ndarray | None:
     """Signed distance (R^3,) float32 to the visual hull at the nodes (R^3, 3) of a regular
-    grid over a box (flat index ``(ix * R + iy) * R + iz``, world units, < 0 inside), from the
-    Euclidean distance transforms of the carved node set, with the zero level half a node
-    spacing out from the last inside node, then Gaussian-smoothed by ``smooth`` node spacings
-    (removes the staircase of a binary hull). None when the masks carve nothing useful: no node
-    inside, or more than ``max_fill`` of the box inside (e.g. masks that are all 1)."""
-    from scipy.ndimage import distance_transform_edt, gaussian_filter
-    inside = visual_hull_mask(cameras, alphas, nodes, threshold=threshold).reshape(res, res, res)
-    fill = float(inside.mean())
-    if fill == 0.0 or fill > max_fill:
+    grid over a box (flat index ``(ix * R + iy) * R + iz``, world units, < 0 inside).
+
+    The hull is the intersection of the silhouette cones, so its signed distance is taken as the
+    largest over the cameras that frame a node of the node's distance to that camera's cone:
+    the pixel distance to the silhouette's boundary (:func:`silhouette_distance` of ``alpha >
+    level``, interpolated bilinearly) times depth over focal length, i.e. measured across the
+    ray. Inside the hull that is the distance to the nearest cone wall; outside, a lower bound
+    of the distance to the hull, exact where one cone is nearest. The zero level lies on the
+    silhouettes' edges to a fraction of a pixel and keeps the creases where cones meet; the
+    distance transform of the carved nodes used before (until session 37) moved a cube's faces
+    by 0.2-0.3 node spacings and its edges by about one (tests). A node no camera frames is
+    uncarved: one node spacing inside. The result is then
+    Gaussian-smoothed by ``smooth`` node spacings. None when the masks carve nothing useful: no
+    node inside, or more than ``max_fill`` of the box inside (e.g. masks that are all 1)."""
+    from scipy.ndimage import gaussian_filter, map_coordinates
+    sdf = np.full(len(nodes), -np.inf)
+    for cam, a in zip(cameras, alphas):
+        d = silhouette_distance(np.asarray(a, np.float64), level)
+        uv, z = cam.project(nodes)
+        with np.errstate(invalid="ignore"):
+            framed = ((z > 0) & np.isfinite(uv).all(1) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0)
+                      & (uv[:, 0] <= cam.width) & (uv[:, 1] <= cam.height))
+        idx = np.flatnonzero(framed)
+        if np.isinf(d).any():                       # a silhouette that is all or nothing
+            px = d.flat[0] * np.ones(len(idx))
+        else:
+            px = map_coordinates(d, [uv[idx, 1] - 0.5, uv[idx, 0] - 0.5], order=1, mode="nearest")
+        sdf[idx] = np.maximum(sdf[idx], px * z[idx] / (0.5 * (cam.fx + cam.fy)))
+    spacing = float(np.mean((nodes.max(0) - nodes.min(0)) / (res - 1)))
+    sdf = np.where(np.isneginf(sdf), -spacing, sdf)
+    fill = float((sdf < 0).mean())
+    if fill == 0.0 or fill > max_fill or not np.isfinite(sdf).all():
         return None
-    spacing = (nodes.max(0) - nodes.min(0)) / (res - 1)                 # (3,) node spacing per axis
-    out = distance_transform_edt(~inside, sampling=spacing)
-    ins = distance_transform_edt(inside, sampling=spacing)
-    half = 0.5 * float(np.mean(spacing))
-    sdf = np.where(inside, -(ins - half), out - half)
     if smooth > 0:
-        sdf = gaussian_filter(sdf, smooth, mode="nearest")
-    return sdf.reshape(-1).astype(np.float32)
+        sdf = gaussian_filter(sdf.reshape(res, res, res), smooth, mode="nearest").reshape(-1)
+    return sdf.astype(np.float32)
