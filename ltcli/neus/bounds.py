@@ -87,9 +87,9 @@ def hull_signed_distance(cameras: list[Camera], alphas: list[np.ndarray], nodes:
     silhouettes' edges to a fraction of a pixel and keeps the creases where cones meet; the
     distance transform of the carved nodes used before (until session 37) moved a cube's faces
     by 0.2-0.3 node spacings and its edges by about one (tests). A node no camera frames is
-    uncarved: one node spacing inside. The result is then
-    Gaussian-smoothed by ``smooth`` node spacings. None when the masks carve nothing useful: no
-    node inside, or more than ``max_fill`` of the box inside (e.g. masks that are all 1)."""
+    uncarved: one node spacing inside. The result is then Gaussian-smoothed by ``smooth`` node
+    spacings. None when the masks carve nothing useful: no node inside, more than ``max_fill``
+    of the box inside (e.g. masks that are all 1), or an empty mask."""
     from scipy.ndimage import gaussian_filter, map_coordinates
     sdf = np.full(len(nodes), -np.inf)
     for cam, a in zip(cameras, alphas):
