@@ -901,14 +901,13 @@ def test_visual_hull_signed_distance_approximates_the_sphere_and_refuses_uninfor
 
 
 def _cube_alpha(cam, half: float) -> np.ndarray:
-    """Exact silhouette (H, W) in {0, 1} of the cube [-half, half]^3 (one ray per pixel centre)."""
+    """Exact silhouette (H, W) in {0, 1} of the cube [-half, half]^3 (one ray per pixel centre,
+    the slab test)."""
     from ltcli.rays import camera_rays
 
-    o, d = camera_rays(cam, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1, t2 = (-half - o) / d, (half - o) / d
-    near, far = np.nanmax(np.minimum(t1, t2), 1), np.nanmin(np.maximum(t1, t2), 1)
-    return (far > near).reshape(cam.height, cam.width).astype(np.float32)
+    o, d = (torch.from_numpy(v) for v in camera_rays(cam, dtype=np.float64))
+    near, far = near_far_box(o, d, torch.full((3,), -half, dtype=o.dtype), torch.full((3,), half, dtype=o.dtype))
+    return (far > near).reshape(cam.height, cam.width).numpy().astype(np.float32)
 
 
 def test_visual_hull_signed_distance_puts_a_cubes_faces_where_the_silhouettes_do():

@@ -100,7 +100,7 @@ def hull_signed_distance(cameras: list[Camera], alphas: list[np.ndarray], nodes:
                       & (uv[:, 0] <= cam.width) & (uv[:, 1] <= cam.height))
         idx = np.flatnonzero(framed)
         if np.isinf(d).any():                       # a silhouette that is all or nothing
-            px = d.flat[0] * np.ones(len(idx))
+            px = np.full(len(idx), d.flat[0])
         else:
             px = map_coordinates(d, [uv[idx, 1] - 0.5, uv[idx, 0] - 0.5], order=1, mode="nearest")
         sdf[idx] = np.maximum(sdf[idx], px * z[idx] / (0.5 * (cam.fx + cam.fy)))
