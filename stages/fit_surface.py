@@ -75,7 +75,9 @@ def _view_rays(view: View, max_side: int | None = None) -> ViewRays:
 
 
 def _composited(views: list[ViewRays], bg: np.ndarray) -> bool:
-    """True when pixels outside the masks already show the background (synthetic data)."""
+    """True when pixels outside the masks already show the background (synthetic data). Renders
+    are then scored on whole images, else (DTU's photos keep their backdrop) inside the masks,
+    whatever pixels the color loss covers."""
     for v in views:
         out = v.alpha.numpy() < 1e-3
         if out.any() and np.abs(v.rgb.numpy()[out] - bg).max() > 2e-3:
@@ -83,11 +85,11 @@ def _composited(views: list[ViewRays], bg: np.ndarray) -> bool:
     return True
 
 
-def build_config(p: dict, train: list[ViewRays], cams, bg: np.ndarray) -> TrainConfig:
+def build_config(p: dict, train: list[ViewRays], cams, composited: bool) -> TrainConfig:
     """The preset with the command's overrides, the color-loss mode and the grid box set. The
     color loss covers every pixel when the images show the background outside their masks
-    (composited sources) and only the masked pixels otherwise (DTU's photos keep their backdrop),
-    unless the overrides name ``color_loss_on``."""
+    (``composited``: :func:`_composited`) and only the masked pixels otherwise (DTU's photos keep
+    their backdrop), unless the overrides name ``color_loss_on``."""
     cfg = preset(p["preset"])
     if p["iters"] is not None:
         cfg.iters = int(p["iters"])
@@ -109,7 +111,7 @@ def build_config(p: dict, train: list[ViewRays], cams, bg: np.ndarray) -> TrainC
         node[leaf] = val
     cfg = TrainConfig.from_dict(d)
     if "color_loss_on" not in p["overrides"]:
-        cfg.color_loss_on = "all" if _composited(train, bg) else "mask"
+        cfg.color_loss_on = "all" if composited else "mask"
     if cfg.field.kind == "grid" and "field.aabb" not in p["overrides"]:
         cfg.field.aabb = visual_hull_aabb(cams, [v.alpha.numpy() for v in train])
     return cfg
@@ -207,7 +209,8 @@ def run(ws: Workspace, params: dict) -> Artifact:
             return run.cached
         with run.timer("load"):
             train = [_view_rays(v) for v in train_v]
-        cfg = build_config(p, train, [v.camera for v in train_v], bg)
+        composited = _composited(train, bg)
+        cfg = build_config(p, train, [v.camera for v in train_v], composited)
         val = [_view_rays(v, cfg.val_max_side) for v in val_v]
         state_dir = _resume_dir(ws, p, dataset)
         if not resume and state_dir.exists():
@@ -218,7 +221,7 @@ def run(ws: Workspace, params: dict) -> Artifact:
                                                           cfg.field.aabb, cfg.render.occupancy_res))
         trainer = Trainer(cfg, RayBank.from_views(train), val, torch.from_numpy(bg), state_dir,
                           device=device, progress=progress, occupancy_prior=prior,
-                          snapshots=bool(p["test_curve"]) and bool(test_v))
+                          snapshots=bool(p["test_curve"]) and bool(test_v), score_masked=not composited)
         hull = _set_hull_prior(trainer, [v.camera for v in train_v], train)
         if resume and (state_dir / CHECKPOINT).exists():
             trainer.load_checkpoint(state_dir / CHECKPOINT)
@@ -243,17 +246,18 @@ def run(ws: Workspace, params: dict) -> Artifact:
         (out / "history.json").write_text(json.dumps(trainer.history))
         test = [_view_rays(v) for v in test_v]
         with run.timer("evaluate"):
-            run.metrics.update(_evaluate(trainer, test, out, cfg.color_loss_on == "mask"))
+            run.metrics.update(_evaluate(trainer, test, out, not composited))
         run.metrics.update({"iters": result.step, "wall_s": result.wall_s, "cpu_s": result.cpu_s, "early_stopped": result.early_stopped,
                             "best_val_psnr": result.best_val_psnr if np.isfinite(result.best_val_psnr) else None,
                             "inv_s": float(trainer.model.inv_s().detach()), "lipschitz": lip,
                             "field": cfg.field.kind, "hull_prior": hull, "color_loss_on": cfg.color_loss_on,
+                            "scored_on": "all" if composited else "mask",
                             "aabb": [list(cfg.field.aabb[0]), list(cfg.field.aabb[1])],
                             "train_rays": len(trainer.train_rays), "device": str(device),
                             "s_per_iter": result.wall_s / max(result.step, 1)})
         if trainer.snapshots:                  # last: it loads the earlier states into the model
             with run.timer("test_curve"):
-                curve = _test_curve(trainer, test, cfg.color_loss_on == "mask", state_dir / SNAPSHOTS)
+                curve = _test_curve(trainer, test, not composited, state_dir / SNAPSHOTS)
             (out / "test_curve.json").write_text(json.dumps(curve, indent=1))
             run.metrics["test_curve"] = curve
     shutil.rmtree(state_dir, ignore_errors=True)

@@ -220,8 +220,9 @@ def test_the_color_loss_covers_the_masks_of_uncomposited_photos_unless_overridde
         v.rgb[v.alpha < 0.5] = 0.05
     cams = scene.cameras(3, 16)
     bg = np.ones(3, np.float32)
+    assert fit_surface._composited(views, bg) and not fit_surface._composited(photo, bg)
     p = {"preset": "fast", "iters": None, "batch_rays": None, "val_every": None, "seed": 0, "overrides": {}}
-    assert fit_surface.build_config(p, views, cams, bg).color_loss_on == "all"
-    assert fit_surface.build_config(p, photo, cams, bg).color_loss_on == "mask"
+    assert fit_surface.build_config(p, views, cams, True).color_loss_on == "all"
+    assert fit_surface.build_config(p, photo, cams, False).color_loss_on == "mask"
     forced = {**p, "overrides": {"color_loss_on": "all"}}
-    assert fit_surface.build_config(forced, photo, cams, bg).color_loss_on == "all"
+    assert fit_surface.build_config(forced, photo, cams, False).color_loss_on == "all"

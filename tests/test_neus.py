@@ -713,6 +713,24 @@ def test_reported_batch_psnr_covers_the_pixels_the_color_loss_covers(tmp_path, m
         assert terms["psnr"] == pytest.approx(expected_db)
 
 
+@pytest.mark.parametrize("loss_on", ["all", "mask"])
+@pytest.mark.parametrize("score_masked", [True, False])
+def test_validation_psnr_covers_the_pixels_scored_whatever_the_color_loss_covers(tmp_path, monkeypatch, loss_on,
+                                                                                 score_masked):
+    import ltcli.neus.trainer as trainer_mod
+
+    view = scene.views(1, 12)[0]
+    view.rgb[:] = 1.0
+    view.rgb[view.alpha <= 0.5] = 0.0                              # a black backdrop outside the mask
+    monkeypatch.setattr(trainer_mod, "render_view", lambda *a, **kw: {"color": np.ones((12, 12, 3), np.float32)})
+    monkeypatch.setattr(trainer_mod, "save_validation_png", lambda *a: None)
+    tr = Trainer(_tiny_cfg(1, color_loss_on=loss_on), RayBank.from_views([view]), [view], scene.WHITE, tmp_path,
+                 progress=False, score_masked=score_masked)
+    outside = float((view.alpha.numpy() <= 0.5).mean())            # white rendered on black: squared error 1
+    assert 0.1 < outside < 0.9
+    assert tr.validate() == (math.inf if score_masked else pytest.approx(-10.0 * math.log10(outside), abs=1e-4))
+
+
 @pytest.mark.parametrize("masked", [False, True])
 def test_color_norm_l2_descends_to_the_mean_and_l1_to_the_median(masked):
     """One color fitted by gradient descent to targets: the L2 loss must reach their (weighted)

@@ -98,12 +98,14 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, train: RayBank, val_views: list[ViewRays], background: torch.Tensor,
                  out_dir: Path, *, device: torch.device | str = "cpu", progress: bool = True,
-                 occupancy_prior: torch.Tensor | None = None, snapshots: bool = False) -> None:
+                 occupancy_prior: torch.Tensor | None = None, snapshots: bool = False,
+                 score_masked: bool = False) -> None:
         """``occupancy_prior``: (R^3,) bool cells that may hold surface (e.g. the visual hull) of
         the occupancy grid, R = ``cfg.render.occupancy_res`` (all cells when None). ``snapshots``:
         at every validation also save the model's state, with the step and the times, to
         ``out_dir/snapshots/step_<step>.pt`` (:data:`SNAPSHOTS`), to score test views by time
-        after the fit."""
+        after the fit. ``score_masked``: the validation PSNR counts the pixels inside the views'
+        masks only (photos whose backdrop the model does not render), not the whole image."""
         if len(train) == 0:
             raise LtraceError("no training rays (the dataset has no train views?)")
         if cfg.color_loss_on not in ("all", "mask"):
@@ -148,6 +150,7 @@ class Trainer:
         self.out_dir = Path(out_dir)
         self.progress = progress
         self.snapshots = snapshots
+        self.score_masked = score_masked
         torch.manual_seed(cfg.seed)
         field = build_field(cfg.field)
         occ = (OccupancyGrid(torch.tensor(cfg.field.aabb), cfg.render.occupancy_res, occupancy_prior)
@@ -314,11 +317,11 @@ class Trainer:
     # ------------------------------------------------------------------ validation
     def validate(self) -> float:
         """Render the validation views (PNG of the first), return their mean PSNR (dB, sRGB, whole
-        image; inside the mask when the color loss is masked)."""
+        image; inside the mask with ``score_masked``)."""
         values = []
         for i, view in enumerate(self.val_views):
             r = render_view(self.model, view, self.background, self.cfg.render, hits=(i == 0))
-            mask = view.alpha.numpy() if self.cfg.color_loss_on == "mask" else None
+            mask = view.alpha.numpy() if self.score_masked else None
             values.append(psnr(r["color"], view.rgb.numpy(), mask))
             if i == 0:
                 (self.out_dir / "val").mkdir(parents=True, exist_ok=True)
