@@ -713,6 +713,28 @@ def test_reported_batch_psnr_covers_the_pixels_the_color_loss_covers(tmp_path, m
         assert terms["psnr"] == pytest.approx(expected_db)
 
 
+@pytest.mark.parametrize("weight", [0.0, 0.25, 1.0])
+def test_the_color_loss_weighs_pixels_outside_the_masks_by_the_background_weight(tmp_path, monkeypatch, weight):
+    import ltcli.neus.trainer as trainer_mod
+
+    def white(*args, **kw):                                        # renders white everywhere
+        out = render_rays(*args, **kw)
+        return {**out, "color": out["color"] * 0.0 + 1.0}
+
+    monkeypatch.setattr(trainer_mod, "render_rays", white)
+    bank = RayBank.from_views(scene.views(4, 12))
+    outside = torch.arange(len(bank)) % 2 == 1                     # half the pixels: outside a mask, black
+    bank.alpha[:] = (~outside).float()
+    bank.rgb[:] = (~outside).float()[:, None]
+    tr = Trainer(_tiny_cfg(1, color_background_weight=weight), bank, [], scene.WHITE, tmp_path, progress=False)
+    terms = tr.train_step()
+    f = 10.0 ** (-terms["psnr"] / 10.0)                            # the batch's share of black (error 1) pixels
+    assert 0.3 < f < 0.7
+    assert terms["color"] == pytest.approx(weight * f / (1.0 - f + weight * f), rel=1e-4, abs=1e-6)
+    with pytest.raises(LtraceError, match="color_background_weight"):
+        Trainer(_tiny_cfg(1, color_background_weight=-0.5), bank, [], scene.WHITE, tmp_path, progress=False)
+
+
 @pytest.mark.parametrize("loss_on", ["all", "mask"])
 @pytest.mark.parametrize("score_masked", [True, False])
 def test_validation_psnr_covers_the_pixels_scored_whatever_the_color_loss_covers(tmp_path, monkeypatch, loss_on,

@@ -57,6 +57,8 @@ class TrainConfig:
     hidden_area_grazing_deg: float = 0.0      # ... cameras at most this far above the surface's tangent
                                               # plane do not count as facing it
     color_loss_on: str = "all"                # "all" pixels (composited on the background) | "mask"
+    color_background_weight: float = 1.0      # color_loss_on "all": a pixel's color error weighs
+                                              # alpha + this * (1 - alpha) (outside the masks: this)
     loss_space: str = "linear"                # color loss on "linear" radiance or "srgb"-encoded (as scored)
     color_norm: str = "l1"                    # color loss: "l1" | "l2" (squared, as PSNR scores; color_error_loss)
     occ_every: int = 16                       # occupancy grid (render.occupancy_res > 0): refresh period

@@ -110,6 +110,8 @@ class Trainer:
             raise LtraceError("no training rays (the dataset has no train views?)")
         if cfg.color_loss_on not in ("all", "mask"):
             raise LtraceError(f"color_loss_on must be 'all' or 'mask', got '{cfg.color_loss_on}'")
+        if not cfg.color_background_weight >= 0:
+            raise LtraceError(f"color_background_weight must be >= 0, got {cfg.color_background_weight}")
         if cfg.loss_space not in ("linear", "srgb"):
             raise LtraceError(f"loss_space must be 'linear' or 'srgb', got '{cfg.loss_space}'")
         if cfg.color_norm not in ("l1", "l2"):
@@ -242,6 +244,14 @@ class Trainer:
                                                  cfg.sharpness_final))
 
     # ------------------------------------------------------------------ one step
+    def _color_weights(self, alpha: torch.Tensor) -> torch.Tensor | None:
+        """(R,) the color loss's weights of rays with mask values ``alpha`` (R,); None: all alike."""
+        cfg = self.cfg
+        if cfg.color_loss_on == "mask":
+            return alpha
+        w = cfg.color_background_weight
+        return None if w == 1.0 else alpha + w * (1.0 - alpha)
+
     def train_step(self) -> dict[str, float]:
         """One optimization step on a random batch; returns loss terms and batch PSNR."""
         cfg, rays = self.cfg, self.train_rays
@@ -266,7 +276,7 @@ class Trainer:
             err = (linear_to_srgb_t(out["color"].clamp(0.0, 1.0)) - linear_to_srgb_t(rgb.clamp(0.0, 1.0))).abs()
         else:
             err = (out["color"] - rgb).abs()
-        color_loss = color_error_loss(err, alpha if cfg.color_loss_on == "mask" else None, cfg.color_norm)
+        color_loss = color_error_loss(err, self._color_weights(alpha), cfg.color_norm)
         eik = out["eikonal"]
         off_ray: list[torch.Tensor] = []                          # surface points off the rays (normal term)
         if cfg.eikonal_random_points > 0:
