@@ -48,8 +48,9 @@ demo: setup
 # validation view went to full size (at 100 px it had kept a 4096-ray fit at 64^3: 28.84 dB).
 # Those numbers are the test split's first 8 views, one stretch of its camera path (29.84 dB where
 # all 192 test views give 31.45); since session 34 the lego benches score every test view (fewer
-# --test-views are spread evenly over the path: 48 of them give 31.48 dB on the same fit).
-LEGO_OVERRIDES := {"batch_rays": 4096, "lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true, "field.cubic_cells": true, "eikonal_weight": 0.03, "eikonal_random_points": 2048, "hidden_area_weight": 0.01, "smooth_order": 1, "mask_opaque": 0.999, "mask_half_thickness": 0.0, "normal_smooth_norm": "l2"}
+# --test-views are spread evenly over the path: 48 of them give 31.48 dB on the same fit). The color
+# loss keeps its full weight outside the masks (session 38's preset weight of 0.25 is not timed on lego).
+LEGO_OVERRIDES := {"batch_rays": 4096, "color_background_weight": 1.0, "lr_sdf": 0.1, "field.decoder_width": 128, "field.decoder_layers": 3, "render.deferred_shading": true, "field.cubic_cells": true, "eikonal_weight": 0.03, "eikonal_random_points": 2048, "hidden_area_weight": 0.01, "smooth_order": 1, "mask_opaque": 0.999, "mask_half_thickness": 0.0, "normal_smooth_norm": "l2"}
 
 bench: setup
 	$(LTRACE) bench ingest

@@ -175,12 +175,18 @@ def preset(name: str) -> TrainConfig:
         # / 0.375 %, 0.977 / 0.977 (session 29's preset: 0.404 / 0.402, 0.945 / 0.945; 0.505 / 0.506, 0.954 / 0.956;
         # 0.374 / 0.369, 0.977 / 0.978); blocks alone on two threads fit 388 s against 555 (0.399 % / 0.945)
         # (docs/geometry.md, session 30)
-        return TrainConfig(preset="fast", iters=2000, batch_rays=2048, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
+        # a quarter of the color loss's weight outside the masks (color_background_weight 0.25, was 1) and 4096 rays
+        # per step (was 2048): geometry bench, 2000 steps, seed 0, one thread two at a time, blocks / glossy / thin
+        # Chamfer 0.387 / 0.450 / 0.361 -> 0.384 / 0.406 / 0.408 %, NC 0.9454 / 0.9530 / 0.9775 -> 0.9498 / 0.9547 /
+        # 0.9792, observed Chamfer 0.343 / 0.312 / 0.155 -> 0.305 / 0.272 / 0.125 %; with the outside weight 0 thin's
+        # unseen underside sags (0.516 %), and so it does with 2048 rays at 0.25 (0.514 %) (docs/geometry.md,
+        # session 38)
+        return TrainConfig(preset="fast", iters=2000, batch_rays=4096, lr=5e-3, lr_grid=2e-2, lr_sdf=0.3,
                            warmup_frac=0.02, final_lr_ratio=1e-3, loss_space="srgb",
                            anneal_frac=0.1, eikonal_weight=0.03, eikonal_random_points=8192,
                            smooth_weight=0.015, smooth_order=2, smooth_final_ratio=0.3, normal_smooth_weight=0.01,
                            normal_smooth_norm="l1", normal_smooth_radius=0.02, normal_smooth_band=0.05,
-                           hidden_area_weight=0.005,
+                           hidden_area_weight=0.005, color_background_weight=0.25,
                            mask_weight=1.0, mask_half_thickness=0.022, ckpt_every=100,
                            field=FieldConfig(kind="grid", prior_resolution=96, color_resolutions=(48, 96),
                                              cubic_cells=True),
