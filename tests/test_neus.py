@@ -692,19 +692,27 @@ def test_training_draws_only_rays_that_cross_the_grid_box(tmp_path, monkeypatch)
     assert Trainer(cfg, bank, [], scene.WHITE, tmp_path, progress=False).ray_pool is None
 
 
-@pytest.mark.parametrize("loss_on, expected_db", [("mask", 120.0), ("all", 10 * math.log10(2.0))])
-def test_reported_batch_psnr_covers_the_pixels_the_color_loss_covers(tmp_path, monkeypatch, loss_on, expected_db):
+def _half_black_bank_rendered_white(monkeypatch) -> RayBank:
+    """A ray bank whose every other pixel lies outside the mask and is black (inside: white),
+    with the trainer's renderer patched to return white everywhere: the color error is 1
+    outside the mask and 0 inside."""
     import ltcli.neus.trainer as trainer_mod
 
-    def white(*args, **kw):                                        # renders white everywhere
+    def white(*args, **kw):
         out = render_rays(*args, **kw)
         return {**out, "color": out["color"] * 0.0 + 1.0}
 
     monkeypatch.setattr(trainer_mod, "render_rays", white)
     bank = RayBank.from_views(scene.views(4, 12))
-    outside = torch.arange(len(bank)) % 2 == 1                     # half the pixels: outside a mask, black
+    outside = torch.arange(len(bank)) % 2 == 1
     bank.alpha[:] = (~outside).float()
     bank.rgb[:] = (~outside).float()[:, None]
+    return bank
+
+
+@pytest.mark.parametrize("loss_on, expected_db", [("mask", 120.0), ("all", 10 * math.log10(2.0))])
+def test_reported_batch_psnr_covers_the_pixels_the_color_loss_covers(tmp_path, monkeypatch, loss_on, expected_db):
+    bank = _half_black_bank_rendered_white(monkeypatch)
     tr = Trainer(_tiny_cfg(1, color_loss_on=loss_on), bank, [], scene.WHITE, tmp_path, progress=False)
     terms = tr.train_step()
     if loss_on == "all":                                           # mse = share of drawn black pixels, ~1/2
@@ -715,17 +723,7 @@ def test_reported_batch_psnr_covers_the_pixels_the_color_loss_covers(tmp_path, m
 
 @pytest.mark.parametrize("weight", [0.0, 0.25, 1.0])
 def test_the_color_loss_weighs_pixels_outside_the_masks_by_the_background_weight(tmp_path, monkeypatch, weight):
-    import ltcli.neus.trainer as trainer_mod
-
-    def white(*args, **kw):                                        # renders white everywhere
-        out = render_rays(*args, **kw)
-        return {**out, "color": out["color"] * 0.0 + 1.0}
-
-    monkeypatch.setattr(trainer_mod, "render_rays", white)
-    bank = RayBank.from_views(scene.views(4, 12))
-    outside = torch.arange(len(bank)) % 2 == 1                     # half the pixels: outside a mask, black
-    bank.alpha[:] = (~outside).float()
-    bank.rgb[:] = (~outside).float()[:, None]
+    bank = _half_black_bank_rendered_white(monkeypatch)
     tr = Trainer(_tiny_cfg(1, color_background_weight=weight), bank, [], scene.WHITE, tmp_path, progress=False)
     terms = tr.train_step()
     f = 10.0 ** (-terms["psnr"] / 10.0)                            # the batch's share of black (error 1) pixels
