@@ -263,10 +263,19 @@ def extract_mesh_cmd(
     resolution: int = typer.Option(256, "--resolution", min=16, help="Marching-cubes samples per axis."),
     grid_resolution: int = typer.Option(128, "--grid-resolution", min=2, help="Samples per axis of the saved SDF grid."),
     largest_component: bool = typer.Option(False, "--largest-component", help="Keep only the largest connected piece (of what --min-views keeps)."),
-    smooth: float = typer.Option(0.006, "--smooth", min=0.0,
+    smooth: float = typer.Option(0.0, "--smooth", min=0.0,
                                  help="Gaussian sigma applied to the SDF samples before marching cubes, in "
-                                 "normalized-frame units (the scene fits the unit sphere); 0: off. The default is "
-                                 "about half the fast preset's finest SDF voxel (removes its voxel-scale bumps)."),
+                                 "normalized-frame units (the scene fits the unit sphere); 0: off. It rounds "
+                                 "creases; 0.006 (about half the fast preset's finest SDF voxel) was the default "
+                                 "before the bilateral filter."),
+    bilateral: int = typer.Option(15, "--bilateral", min=0,
+                                  help="Passes of the crease-preserving bilateral filter of the mesh's face normals "
+                                  "(then 25 passes moving the vertices to fit them); removes the SDF grid's "
+                                  "voxel-scale bumps and keeps edges sharp. 0: off."),
+    bilateral_sigma: float = typer.Option(0.3, "--bilateral-sigma",
+                                          help="The filter's range sigma on the difference |n_i - n_j| of two face "
+                                          "normals (0.52 at 30 degrees apart): neighbours much further apart than "
+                                          "this, across a crease, do not average."),
     min_views: int = typer.Option(0, "--min-views", min=0,
                                   help="Keep only the faces at least N training cameras see: 1 drops the surface no "
                                   "image constrains (e.g. the visual hull behind the object), 2-3 also what only one "
@@ -284,6 +293,7 @@ def extract_mesh_cmd(
     ws = resolve_target(target, workspace)
     art = extract_mesh.run(ws, {"resolution": resolution, "grid_resolution": grid_resolution,
                                 "largest_component": largest_component, "smooth": smooth,
+                                "bilateral_passes": bilateral, "bilateral_sigma": bilateral_sigma,
                                 "min_views": min_views, "format": fmt, "colors": colors,
                                 "original_units": original_units, "from": from_, "force": force})
     m = art.metrics

@@ -8,9 +8,12 @@ training cameras spread over the split (grey, in its vertex colors) beside their
 ``VIEW_SIDE`` px on a side. Metrics against the dataset's ground-truth mesh
 (``ltcli.metrics.mesh``) when it has one: over the whole meshes and, as ``observed_*``, over
 the surface the training cameras see (``observed_fraction_pred`` / ``_gt``: how much that is).
-With ``min_views`` N >= 1 the mesh keeps only the faces at least N training cameras see (an open
-mesh of what the images constrain; the metrics then score that mesh); ``largest_component``
-then keeps the biggest connected piece of that (the crop leaves flecks). The turntable orbits the
+Unless ``bilateral_passes`` is 0, the marching-cubes mesh is denoised by the crease-preserving
+bilateral normal filter (``ltcli.mesh_filter``); ``smooth`` > 0 low-passes the SDF samples
+before marching cubes (the default until session 39). With ``min_views`` N >= 1 the mesh then
+keeps only the faces at least N training cameras see (an open mesh of what the images
+constrain; the metrics then score that mesh); ``largest_component`` then keeps the biggest
+connected piece of that (the crop leaves flecks). The turntable orbits the
 training cameras' mean up direction (+Z for the built-in scenes, -Y for DTU's frame).
 """
 
@@ -27,6 +30,7 @@ from ltcli.datasets.common import evenly_spaced
 from ltcli.datasets.load import shrink_to
 from ltcli.errors import LtraceError
 from ltcli.io.images import write_png
+from ltcli.mesh_filter import BilateralFilter, bilateral_filter
 from ltcli.meshing import (camera_views, extract_mesh, largest_component, sample_grid, save_mesh_file, turntable,
                            vertex_colors)
 from ltcli.metrics.mesh import mesh_metrics
@@ -34,14 +38,23 @@ from ltcli.metrics.observed import crop_to_observed
 from ltcli.sdf.neural import load_surface_sdf
 from ltcli.workspace import Artifact, Workspace
 
-#: smooth 0.006 (Gaussian sigma before marching cubes) against 0, meshes of the 2000-step geometry bench:
-#: NC 0.889 -> 0.909 (blocks), 0.939 -> 0.952 (thin), 0.871 -> 0.893 (glossy), Chamfer about 2 % higher
-DEFAULTS = {"resolution": 256, "grid_resolution": 128, "largest_component": False, "smooth": 0.006,
+#: The bilateral mesh filter (15 normal passes at sigma 0.3) against session 38's Gaussian SDF filter
+#: (smooth 0.006) on the geometry bench's fits: see docs/geometry.md, session 39
+DEFAULTS = {"resolution": 256, "grid_resolution": 128, "largest_component": False, "smooth": 0.0,
+            "bilateral_passes": BilateralFilter.normal_passes, "bilateral_sigma": BilateralFilter.normal_sigma,
             "min_views": 0,
             "format": "ply", "colors": True, "original_units": False}
 GRID_BOUND = 1.0
 VIEW_ROWS = 4           # training views in views.png
 VIEW_SIDE = 256         # ... each block-averaged to at most this many pixels on its longer side
+
+
+def _bilateral(p: dict) -> BilateralFilter:
+    """The mesh filter's parameters from the stage's (validated: a one-line error when bad)."""
+    try:
+        return BilateralFilter(normal_passes=p["bilateral_passes"], normal_sigma=p["bilateral_sigma"])
+    except LtraceError as exc:
+        raise LtraceError(f"extract-mesh --bilateral / --bilateral-sigma: {exc}") from None
 
 
 def _params(params: dict) -> dict:
@@ -53,6 +66,7 @@ def _params(params: dict) -> dict:
         raise LtraceError(f"--format must be ply, obj or glb, got '{p['format']}'")
     if isinstance(p["smooth"], bool) or not isinstance(p["smooth"], (int, float)) or not p["smooth"] >= 0:
         raise LtraceError(f"--smooth must be >= 0, got {p['smooth']}")
+    _bilateral(p)
     if isinstance(p["min_views"], bool) or not (isinstance(p["min_views"], int) and p["min_views"] >= 0):
         raise LtraceError(f"--min-views must be an integer >= 0, got {p['min_views']!r}")
     if int(p["resolution"]) < 16 or int(p["grid_resolution"]) < 2:
@@ -84,6 +98,9 @@ def run(ws: Workspace, params: dict) -> Artifact:
         out = run.dir
         with run.timer("marching_cubes"):
             mesh = extract_mesh(sdf, int(p["resolution"]), lo, hi, smooth=float(p["smooth"]))
+        if p["bilateral_passes"] > 0:
+            with run.timer("bilateral_filter"):
+                mesh = bilateral_filter(mesh, _bilateral(p))
         if int(p["min_views"]) > 0:
             with run.timer("observed_crop"):
                 try:

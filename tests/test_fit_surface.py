@@ -174,6 +174,10 @@ def test_bad_parameters_are_one_line_errors(sphere_ws):
         extract_mesh.run(sphere_ws, {"format": "stl"})
     with pytest.raises(LtraceError, match="--smooth must be >= 0"):
         extract_mesh.run(sphere_ws, {"smooth": "wide"})
+    with pytest.raises(LtraceError, match="--bilateral / --bilateral-sigma: .*normal_passes must be an integer"):
+        extract_mesh.run(sphere_ws, {"bilateral_passes": -1})
+    with pytest.raises(LtraceError, match="--bilateral / --bilateral-sigma: .*normal_sigma must be > 0"):
+        extract_mesh.run(sphere_ws, {"bilateral_sigma": 0})
     with pytest.raises(LtraceError, match="--min-views must be an integer"):
         extract_mesh.run(sphere_ws, {"min_views": 1.5})
 
