@@ -13,7 +13,13 @@ to fit the filtered normals.
 2. **Vertices** (Sun et al. 2007, "Fast and Effective Feature-Preserving Mesh Denoising", its
    vertex update): each pass moves every vertex x by the mean over its faces j of
    ``n_j (n_j . (c_j - x))``, the Jacobi steps of a least-squares fit of each face's plane to
-   its filtered normal, centroids recomputed per pass.
+   its filtered normal, centroids recomputed per pass. On marching cubes' slivers these steps
+   fold faces over (unguarded: 0.08 % of a blocks fit's faces and 0.23 % of DTU's turned against
+   their neighbours, dark specks in the renders), so a move must not turn a face more than
+   ``max_turn_deg`` away from its filtered normal (nor, if it already is, further away): the
+   vertices of a face that a pass's moves would turn so stay where they were in that pass,
+   repeated until no face turns. At 45 degrees 0-3 faces of each bench mesh end up turned
+   against their neighbours.
 
 Frames and units: those of the mesh (the normalized frame for fitted surfaces); the normal sigma
 has none. The connectivity, the vertex count and the face winding do not change.
@@ -35,11 +41,12 @@ from ltcli.errors import LtraceError
 class BilateralFilter:
     """Parameters of :func:`bilateral_filter`: ``normal_passes`` of normal filtering (0: the mesh
     is returned unchanged), ``normal_sigma`` the range sigma on |n_i - n_j|, ``vertex_passes`` of
-    the vertex update."""
+    the vertex update, ``max_turn_deg`` its guard against fold-overs (180: none)."""
 
     normal_passes: int = 15
     normal_sigma: float = 0.3
     vertex_passes: int = 25
+    max_turn_deg: float = 45.0
 
     def __post_init__(self) -> None:
         for name in ("normal_passes", "vertex_passes"):
@@ -49,6 +56,9 @@ class BilateralFilter:
         if isinstance(self.normal_sigma, bool) or not isinstance(self.normal_sigma, (int, float)) \
                 or not self.normal_sigma > 0:
             raise LtraceError(f"bilateral filter: normal_sigma must be > 0, got {self.normal_sigma!r}")
+        if isinstance(self.max_turn_deg, bool) or not isinstance(self.max_turn_deg, (int, float)) \
+                or not 0 < self.max_turn_deg <= 180:
+            raise LtraceError(f"bilateral filter: max_turn_deg must be in (0, 180], got {self.max_turn_deg!r}")
 
 
 def _face_geometry(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -104,10 +114,25 @@ def _filter_normals(indptr: np.ndarray, indices: np.ndarray, centroids: np.ndarr
     return cur
 
 
+@njit(inline="always", cache=True)
+def _cosine(pos: np.ndarray, faces: np.ndarray, f: int, normals: np.ndarray) -> float:
+    """The cosine between face f's normal at positions ``pos`` and normals[f] (-1 when degenerate)."""
+    a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+    ux, uy, uz = pos[b, 0] - pos[a, 0], pos[b, 1] - pos[a, 1], pos[b, 2] - pos[a, 2]
+    vx, vy, vz = pos[c, 0] - pos[a, 0], pos[c, 1] - pos[a, 1], pos[c, 2] - pos[a, 2]
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    length = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if length == 0.0:
+        return -1.0
+    return (nx * normals[f, 0] + ny * normals[f, 1] + nz * normals[f, 2]) / length
+
+
 @njit(parallel=True, cache=True)
 def _fit_vertices(vertices: np.ndarray, faces: np.ndarray, vf_indptr: np.ndarray, vf_faces: np.ndarray,
-                  normals: np.ndarray, passes: int) -> np.ndarray:
-    """``passes`` of the vertex update (module docstring, step 2); returns (V, 3)."""
+                  normals: np.ndarray, passes: int, max_turn_cos: float) -> np.ndarray:
+    """``passes`` of the vertex update (module docstring, step 2), guarded: where a pass's moves
+    would bring a face's cosine to its filtered normal below min(its cosine before the pass,
+    ``max_turn_cos``), its vertices stay where they were for that pass. Returns (V, 3)."""
     cur, nxt = vertices.copy(), np.empty_like(vertices)
     n_faces, n_vertices = len(faces), len(vertices)
     centroids = np.empty((n_faces, 3))
@@ -127,6 +152,17 @@ def _fit_vertices(vertices: np.ndarray, faces: np.ndarray, vf_indptr: np.ndarray
                 dz += t * normals[f, 2]
             m = max(hi - lo, 1)
             nxt[v, 0], nxt[v, 1], nxt[v, 2] = cur[v, 0] + dx / m, cur[v, 1] + dy / m, cur[v, 2] + dz / m
+        restored = True
+        while restored:                 # each round puts a vertex back, so it ends; put back, a face
+                                        # keeps its cosine, so the vertices end where no face turns
+            restored = False
+            for f in range(n_faces):
+                if _cosine(nxt, faces, f, normals) < min(_cosine(cur, faces, f, normals), max_turn_cos):
+                    for c in range(3):
+                        v = faces[f, c]
+                        if nxt[v, 0] != cur[v, 0] or nxt[v, 1] != cur[v, 1] or nxt[v, 2] != cur[v, 2]:
+                            nxt[v, 0], nxt[v, 1], nxt[v, 2] = cur[v, 0], cur[v, 1], cur[v, 2]
+                            restored = True
         cur, nxt = nxt, cur
     return cur
 
@@ -149,7 +185,8 @@ def bilateral_filter(mesh: trimesh.Trimesh, params: BilateralFilter = BilateralF
                               params.normal_passes)
     order = np.argsort(faces.ravel(), kind="stable")
     vf_indptr = np.concatenate([[0], np.cumsum(np.bincount(faces.ravel(), minlength=len(vertices)))]).astype(np.int64)
-    moved = _fit_vertices(vertices, faces, vf_indptr, (order // 3).astype(np.int64), normals, params.vertex_passes)
+    moved = _fit_vertices(vertices, faces, vf_indptr, (order // 3).astype(np.int64), normals, params.vertex_passes,
+                          float(np.cos(np.radians(params.max_turn_deg))))
     out = trimesh.Trimesh(moved, faces.copy(), process=False)
     out.vertex_normals = np.array(out.vertex_normals)
     return out

@@ -77,7 +77,33 @@ def test_no_passes_return_the_mesh_unchanged(cube):
 
 
 @pytest.mark.parametrize("kwargs", [{"normal_passes": -1}, {"normal_passes": 1.5}, {"vertex_passes": True},
-                                    {"normal_sigma": 0.0}, {"normal_sigma": "wide"}])
+                                    {"normal_sigma": 0.0}, {"normal_sigma": "wide"}, {"max_turn_deg": 0},
+                                    {"max_turn_deg": 181.0}])
 def test_bad_parameters_are_refused(kwargs):
     with pytest.raises(LtraceError, match="bilateral filter"):
         BilateralFilter(**kwargs)
+
+
+def _turned_against_neighbours(mesh: trimesh.Trimesh) -> int:
+    """How many faces point against the sum of the normals of the faces sharing their edges."""
+    fn, adj = mesh.face_normals, mesh.face_adjacency
+    around = np.zeros_like(fn)
+    np.add.at(around, adj[:, 0], fn[adj[:, 1]])
+    np.add.at(around, adj[:, 1], fn[adj[:, 0]])
+    return int(((fn * around).sum(axis=1) < 0).sum())
+
+
+def test_the_vertex_update_does_not_fold_marching_cubes_slivers_over():
+    """Marching cubes of a cube's exact SDF plus seeded node noise of a fifth of a voxel: its
+    slivers fold over under the unguarded vertex update (9 faces measured), and not with the guard."""
+    from skimage.measure import marching_cubes
+
+    t = np.linspace(-1.0, 1.0, 48)
+    grid = np.stack(np.meshgrid(t, t, t, indexing="ij"), axis=-1).reshape(-1, 3)
+    values = _box_distance(grid, 0.55) * np.where(np.all(np.abs(grid) < 0.55, axis=1), -1.0, 1.0)
+    values = values.reshape(48, 48, 48) + 0.2 * (t[1] - t[0]) * np.random.default_rng(0).standard_normal((48,) * 3)
+    v, f, _, _ = marching_cubes(values, 0.0, spacing=(t[1] - t[0],) * 3)
+    mesh = trimesh.Trimesh(v, f, process=True)
+    assert _turned_against_neighbours(mesh) == 0
+    assert _turned_against_neighbours(bilateral_filter(mesh, BilateralFilter(max_turn_deg=180.0))) > 0
+    assert _turned_against_neighbours(bilateral_filter(mesh)) == 0
