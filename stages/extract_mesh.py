@@ -38,8 +38,8 @@ from ltcli.metrics.observed import crop_to_observed
 from ltcli.sdf.neural import load_surface_sdf
 from ltcli.workspace import Artifact, Workspace
 
-#: The bilateral mesh filter (15 normal passes at sigma 0.3) against session 38's Gaussian SDF filter
-#: (smooth 0.006) on the geometry bench's fits: see docs/geometry.md, session 39
+#: The bilateral mesh filter by default (15 normal passes, sigma 0.3), not the Gaussian SDF filter (smooth
+#: 0.006 until session 39): NC +0.0011 to +0.0031 and a lower Chamfer on six bench fits (docs/geometry.md)
 DEFAULTS = {"resolution": 256, "grid_resolution": 128, "largest_component": False, "smooth": 0.0,
             "bilateral_passes": BilateralFilter.normal_passes, "bilateral_sigma": BilateralFilter.normal_sigma,
             "min_views": 0,
