@@ -249,12 +249,31 @@ def from_opengl_c2w(c2w_gl: np.ndarray, width: int, height: int, fx: float, fy: 
     return Camera(width, height, fx, fy, cx, cy, c2w, distortion)
 
 
+LEVEL_MAX_TILT = 0.02    # cameras_up: largest mean (x . up)^2 of level cameras (about 8 deg rms)
+LEVEL_MIN_SPREAD = 0.05  # ... and least second eigenvalue: x axes spread over about 13 deg of azimuth
+
+
 def cameras_up(cameras: list[Camera]) -> np.ndarray:
-    """(3,) unit vector: the mean of the cameras' up directions (-y of the OpenCV camera frame) in
-    world coordinates, the scene's up as the photographer held the camera; +Z when they cancel."""
-    up = -np.mean([c.c2w[:3, 1] for c in cameras], axis=0) if cameras else np.zeros(3)
-    n = float(np.linalg.norm(up))
-    return up / n if n > 1e-6 else np.array([0.0, 0.0, 1.0])
+    """(3,) unit vector in world coordinates: the scene's up as the photographer held the cameras.
+
+    A level camera (no roll) has a horizontal x axis, so up is the direction most nearly
+    perpendicular to every camera's x axis: the eigenvector of the least eigenvalue of the mean
+    of x x^T, signed to agree with the mean of the cameras' up directions (-y of the OpenCV
+    frame). That holds at any pitch, where the mean up leans away from the side the cameras look
+    from (DTU's, which look down on the object from one side: 15 deg). The mean up itself is the
+    answer when the x axes do not pin the axis down: cameras that roll (least eigenvalue over
+    ``LEVEL_MAX_TILT``) or that all face one way (second eigenvalue under ``LEVEL_MIN_SPREAD``,
+    e.g. a single camera). +Z when the up directions cancel."""
+    if not cameras:
+        return np.array([0.0, 0.0, 1.0])
+    mean_up = -np.mean([c.c2w[:3, 1] for c in cameras], axis=0)
+    x = np.array([c.c2w[:3, 0] for c in cameras], np.float64)
+    w, v = np.linalg.eigh(x.T @ x / len(x))                  # ascending; the x axes are unit: sum(w) = 1
+    if w[0] <= LEVEL_MAX_TILT and w[1] >= LEVEL_MIN_SPREAD:
+        level = v[:, 0]
+        return level if level @ mean_up >= 0 else -level
+    n = float(np.linalg.norm(mean_up))
+    return mean_up / n if n > 1e-6 else np.array([0.0, 0.0, 1.0])
 
 
 def focal_from_fov(fov: float, size: float) -> float:

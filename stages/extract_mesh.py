@@ -13,8 +13,9 @@ bilateral normal filter (``ltcli.mesh_filter``); ``smooth`` > 0 low-passes the S
 before marching cubes (the default until session 39). With ``min_views`` N >= 1 the mesh then
 keeps only the faces at least N training cameras see (an open mesh of what the images
 constrain; the metrics then score that mesh); ``largest_component`` then keeps the biggest
-connected piece of that (the crop leaves flecks). The turntable orbits the
-training cameras' mean up direction (+Z for the built-in scenes, -Y for DTU's frame).
+connected piece of that (the crop leaves flecks). The turntable orbits the training cameras'
+up axis (``ltcli.cameras.cameras_up``: +Z for the built-in scenes and lego, about -Z in DTU's
+frame).
 """
 
 from __future__ import annotations

@@ -181,12 +181,32 @@ def test_camera_views_put_an_off_centre_ball_where_the_camera_projects_it():
         np.testing.assert_allclose([cols.mean() + 0.5, rows.mean() + 0.5], uv[0], atol=0.5)   # pixel centres
 
 
-def test_cameras_up_is_the_mean_image_up():
+def test_cameras_up_is_the_axis_level_cameras_share():
     from ltcli.cameras import cameras_up
     from ltcli.synth.views import train_views
+    from neus_sphere_scene import look_at_c2w
 
+    z = np.array([0.0, 0.0, 1.0])
     cams = [Camera.from_dict(v.camera_dict()) for v in train_views(40, 16, seed=0)]   # upper hemisphere, +Z up
-    assert cameras_up(cams) @ np.array([0.0, 0.0, 1.0]) > 0.99                    # random azimuths: not exactly
+    np.testing.assert_allclose(cameras_up(cams), z, atol=1e-9)
+
+    def cap(rolls):                                   # DTU-like: one side only, looking down at 20-50 deg
+        out = []
+        for k, roll in enumerate(rolls):
+            az, el = np.radians(-60 + 120 * k / (len(rolls) - 1)), np.radians(20 + 30 * (k % 3) / 2)
+            c2w = look_at_c2w(3 * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]))
+            c, s = np.cos(roll), np.sin(roll)
+            c2w[:3, :3] = c2w[:3, :3] @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])   # about the view axis
+            out.append(Camera(8, 8, 8.0, 8.0, 4.0, 4.0, c2w, None))
+        return out
+
+    level = cap(np.zeros(13))
+    mean_up = -np.mean([c.c2w[:3, 1] for c in level], axis=0)
+    assert np.degrees(np.arccos(mean_up @ z / np.linalg.norm(mean_up))) > 10   # the mean leans back
+    np.testing.assert_allclose(cameras_up(level), z, atol=1e-9)
+    rolled = cap(np.radians(np.random.default_rng(0).uniform(-40, 40, 13)))  # x axes no longer level
+    mean_up = -np.mean([c.c2w[:3, 1] for c in rolled], axis=0)
+    np.testing.assert_allclose(cameras_up(rolled), mean_up / np.linalg.norm(mean_up), atol=1e-12)
     c2w = np.eye(4)                                                        # OpenCV y down = +Y: up is -Y
     flat = Camera(8, 8, 8.0, 8.0, 4.0, 4.0, c2w, None)
     assert np.allclose(cameras_up([flat]), [0.0, -1.0, 0.0])
