@@ -24,7 +24,6 @@ latent, ``ltcli.factorize.train``) is stored, so factors made before it existed 
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import fields
 from pathlib import Path
@@ -196,9 +195,7 @@ def _online_sdf(ws: Workspace, ds: Dataset, vis_art: Artifact, inputs: dict[str,
         inputs["surface"] = ws.resolve_input("surface")
         return load_surface_sdf(inputs["surface"].path, device=device)
     inputs["mesh"] = ws.resolve_input("mesh")
-    meta = json.loads(inputs["mesh"].file("sdf_grid.json").read_text())
-    return GridSDF(np.load(inputs["mesh"].file("sdf_grid.npy")), bound=float(meta["bound"]),
-                   lipschitz=float(meta.get("lipschitz", 1.0)))
+    return GridSDF.load(inputs["mesh"].path)
 
 
 def online_visibility(ws: Workspace, ds: Dataset, vis_art: Artifact, method: str, grid: LightGrid,

@@ -15,7 +15,6 @@ sphere-traced on that SDF (``method`` ltrace / volume) or Embree first hits on t
 
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
@@ -122,9 +121,7 @@ def _surface(ws: Workspace, ds: Dataset, p: dict, inputs: dict) -> tuple[SDF | N
         sdf = load_surface_sdf(inputs["surface"].path, device=dev)
     else:
         inputs["mesh"] = ws.resolve_input("mesh")
-        meta = json.loads(inputs["mesh"].file("sdf_grid.json").read_text())
-        sdf = GridSDF(np.load(inputs["mesh"].file("sdf_grid.npy")), bound=float(meta["bound"]),
-                      lipschitz=float(meta.get("lipschitz", 1.0))).to(dev)  # on CUDA: the torch paths
+        sdf = GridSDF.load(inputs["mesh"].path).to(dev)  # on CUDA: the torch paths
     caster = None
     if p["method"] == "mesh":
         inputs.setdefault("mesh", ws.resolve_input("mesh"))

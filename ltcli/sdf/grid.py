@@ -20,6 +20,8 @@ at the end, by the torch lookup and the Numba kernel alike. Half the bytes per l
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -144,3 +146,14 @@ class GridSDF(SDF):
                 out[s : s + chunk] = fn(pts[s : s + chunk]).to(torch.float32)
         lip = float(getattr(fn, "lipschitz", 1.0))
         return GridSDF(out.reshape(res, res, res), bound=bound, lipschitz=lip)
+
+    @staticmethod
+    def load(folder: Path) -> "GridSDF":
+        """The grid an ``extract-mesh`` artifact folder holds: ``sdf_grid.npy`` (R^3 float32,
+        [z, y, x]) and ``sdf_grid.json`` (its ``bound`` and the field's ``lipschitz``), on the CPU."""
+        npy, meta = Path(folder) / "sdf_grid.npy", Path(folder) / "sdf_grid.json"
+        for f in (npy, meta):
+            if not f.is_file():
+                raise LtraceError(f"{folder}: missing {f.name}")
+        info = json.loads(meta.read_text())
+        return GridSDF(np.load(npy), bound=float(info["bound"]), lipschitz=float(info.get("lipschitz", 1.0)))
