@@ -487,6 +487,66 @@ def bench_visibility_cmd(
     console.print("wrote " + ", ".join(str(f) for f in files))
 
 
+@bench_app.command("surface-visibility")
+def bench_surface_visibility_cmd(
+    workspaces: list[Path] = typer.Argument(..., help="Workspaces with a current surface and mesh (e.g. those of "
+                                            "`ltrace bench geometry`: runs/bench/geometry/blocks)."),
+    views: int = typer.Option(2, "--views", min=1, help="Training views (evenly spread) whose camera-ray hits are the points."),
+    downscale: int = typer.Option(2, "--downscale", min=1, help="Those views at 1/k of their size."),
+    lights: str = typer.Option("16x32", "--lights", help="Light grid HxW (lat-long texels)."),
+    iters: int = typer.Option(20, "--iters", min=1, help="L-Tracing steps per shadow ray."),
+    threads: int = typer.Option(2, "--threads", min=1, help="torch and Numba threads."),
+    json_path: Optional[Path] = typer.Option(None, "--json", help="Also write the records to this JSON file."),
+) -> None:
+    """L-Tracing on the fitted NeuS surface (torch) against the same surface's extract-mesh SDF grid (Numba): time
+    and agreement with each other and with exact rays on the extracted and the ground-truth mesh."""
+    import json
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from ltcli.lights import LightGrid
+    from ltcli.tracing.surface_bench import SurfaceBenchConfig, bench_workspace
+    from ltcli.workspace import Workspace
+
+    try:
+        grid = LightGrid.parse(lights)
+    except ValueError as exc:
+        raise LtraceError(str(exc)) from None
+    for w in workspaces:
+        if not Workspace.is_workspace(w):
+            raise LtraceError(f"{w} is not a workspace")
+    _set_threads(threads)
+    cfg = SurfaceBenchConfig(views=views, downscale=downscale, lights=(grid.h, grid.w), iters=iters)
+    console = Console(width=200)
+    rows = []
+    for w in workspaces:
+        console.log(f"bench surface-visibility: {w}")
+        rows += bench_workspace(Workspace(w), cfg)
+    table = Table(title=f"ltrace bench surface-visibility: L-Tracing@{iters}, {views} train views at 1/{downscale}, "
+                        f"{lights} lights, {threads} threads (agreement over the front-lit pairs)")
+    for col in ("workspace", "SDF", "tracer", "points", "rays", "s", "M rays/s", "steps", "vs extracted mesh",
+                "vs GT mesh", "vs the other SDF"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(Path(r["workspace"]).name, f"{r['sdf']}" + (f" {r['grid_res']}^3" if r["sdf"] == "grid" else ""),
+                      r["tracer"], str(r["points"]), str(r["rays"]), f"{r['seconds']:.2f}",
+                      f"{r['rays_per_s'] / 1e6:.3f}", f"{r['mean_steps']:.1f}", f"{r['agree']['mesh']:.4f}",
+                      f"{r['agree']['gt']:.4f}" if "gt" in r["agree"] else "n/a",
+                      f"{next(iter(r['agree_with'].values())):.4f}")
+    console.print(table)
+    for w in dict.fromkeys(r["workspace"] for r in rows):
+        s, g = (next(r for r in rows if r["workspace"] == w and r["sdf"] == k) for k in ("surface", "grid"))
+        console.print(f"{Path(w).name}: the grid traces {g['rays_per_s'] / s['rays_per_s']:.0f}x faster; its agreement "
+                      "with exact rays, against the surface's: " + ", ".join(
+                          f"{'on the extracted mesh' if k == 'mesh' else 'on the GT mesh'} {g['agree'][k] - s['agree'][k]:+.4f}"
+                          for k in s["agree"]))
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(rows, indent=1))
+        console.print(f"wrote {json_path}")
+
+
 # ---------------------------------------------------------------------------- factorize
 @app.command("factorize")
 def factorize_cmd(

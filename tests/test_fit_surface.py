@@ -230,3 +230,32 @@ def test_the_color_loss_covers_the_masks_of_uncomposited_photos_unless_overridde
     assert fit_surface.build_config(p, photo, cams, False).color_loss_on == "mask"
     forced = {**p, "overrides": {"color_loss_on": "all"}}
     assert fit_surface.build_config(forced, photo, cams, False).color_loss_on == "all"
+
+
+def test_bench_surface_visibility_traces_the_fitted_sphere_and_its_grid_from_the_same_points(tmp_path):
+    """``ltrace bench surface-visibility`` on the fitted sphere (a workspace of its own: the bench
+    takes the newest surface): the points are camera-ray hits on the sphere, both tracers trace
+    the same pairs, and the field and the grid sampled from it (48^3 here) make the same
+    decisions on nearly every pair."""
+    from ltcli.tracing.surface_bench import SurfaceBenchConfig, bench_workspace, surface_points
+
+    torch.set_num_threads(1)
+    scene.write_blender(tmp_path / "src", 12, 1, 8, 24)
+    sphere_ws = Workspace(tmp_path / "ws")
+    ingest.run(sphere_ws, {"path": str(tmp_path / "src")})
+    fit_surface.run(sphere_ws, {"iters": 150, "batch_rays": 256, "val_every": 75, "test_views": 8,
+                                "overrides": TINY, "progress": False})
+    mesh_art = extract_mesh.run(sphere_ws, {"resolution": 48, "grid_resolution": 48})
+    cfg = SurfaceBenchConfig(views=2, downscale=1, lights=(8, 16))
+    surface, grid = bench_workspace(sphere_ws, cfg)
+    assert (surface["sdf"], surface["tracer"], grid["sdf"], grid["tracer"]) == ("surface", "torch", "grid", "numba")
+    assert surface["mesh"] == mesh_art.ref and grid["grid_res"] == 48
+    assert surface["points"] == grid["points"] > 100 and surface["rays"] == grid["rays"] > 0
+    assert set(surface["agree"]) == {"mesh"}                           # no GT mesh in this dataset
+    assert surface["agree_with"]["grid"] == grid["agree_with"]["surface"] > 0.98   # measured 0.9905
+    scale, center = _norm(sphere_ws)
+    pts, _ = surface_points(GridSDF.load(mesh_art.path), Dataset.from_workspace(sphere_ws), cfg)
+    r = np.linalg.norm(pts - (0 - center) * scale, axis=1)
+    assert np.median(np.abs(r - scene.RADIUS * scale)) < 0.05 * scene.RADIUS * scale      # floaters aside
+    with pytest.raises(LtraceError, match="missing sdf_grid.npy"):
+        GridSDF.load(sphere_ws.root)

@@ -256,3 +256,36 @@ def test_bad_input_raises_one_line_errors():
         trace_visibility(Plane(), np.full((1, 3), np.nan), np.ones((1, 3)), np.ones((1, 3)), LTraceParams())
     with pytest.raises(LtraceError):
         trace_visibility(Plane(), np.zeros((1, 3)), np.ones((1, 3)), np.ones((1, 3)), LTraceParams(), backend="numba")
+
+
+def test_compare_tracers_scores_an_analytic_field_and_its_grid_against_exact_sphere_shadows():
+    """``compare_tracers`` (``ltrace bench surface-visibility``): a ball beside a smaller one, points
+    on the big ball, truth from the closed-form ray-sphere test. The analytic field (torch tracer)
+    and its 128^3 grid (Numba) both match the truth, and the truth has shadows to miss."""
+    from ltcli.lights import LightGrid
+    from ltcli.sdf.analytic import Sphere, Union
+    from ltcli.sdf.grid import GridSDF
+    from ltcli.tracing.surface_bench import compare_tracers
+
+    big, small = Sphere((0.0, 0.0, 0.0), 0.4), Sphere((0.75, 0.0, 0.0), 0.3)
+    field = Union(big, small)
+    k = np.arange(400) + 0.5
+    phi, z = np.pi * (1 + 5 ** 0.5) * k, 1 - 2 * k / 400
+    nrm = np.stack([np.sqrt(1 - z ** 2) * np.cos(phi), np.sqrt(1 - z ** 2) * np.sin(phi), z], 1)
+    pts = (0.4 * nrm).astype(np.float32)
+    keep = np.linalg.norm(pts - small.center, axis=1) > 0.35           # not where the balls nearly touch
+    pts, nrm = pts[keep], nrm[keep].astype(np.float32)
+    dirs = LightGrid(16, 32).directions.astype(np.float32)
+    oc = pts[:, None, :] - small.center                                # ray p + t w against the small ball
+    b = (oc * dirs[None]).sum(-1)
+    disc = b ** 2 - ((oc ** 2).sum(-1) - small.radius ** 2)
+    truth = ~((disc > 0) & (-b - np.sqrt(np.maximum(disc, 0)) > 0))
+    front = nrm @ dirs.T > 0
+    assert 0.03 < 1 - truth[front].mean()                              # shadows on >= 3 % of the pairs
+    out = compare_tracers({"field": field, "grid": GridSDF.from_function(field, res=128)}, pts, nrm, dirs,
+                          {"exact": truth.astype(np.float32)}, LTraceParams())
+    assert (out["field"]["tracer"], out["grid"]["tracer"]) == ("torch", "numba")
+    assert out["field"]["rays"] == out["grid"]["rays"] == int(front.sum())
+    for name in out:
+        assert out[name]["agree"]["exact"] > 0.995 and out[name]["seconds"] > 0
+    assert out["field"]["agree_with"]["grid"] > 0.995
