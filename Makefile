@@ -61,6 +61,8 @@ bench: setup
 	$(LTRACE) bench fit-surface --scene nerf_synthetic_lego_400 --downscale 2 --iters 10000 --val-every 2000 --test-views 192 \
 	  --set 'fit-surface.overrides=$(LEGO_OVERRIDES)'
 	$(LTRACE) bench geometry --json runs/bench/geometry.json
+	$(LTRACE) bench surface-visibility runs/bench/geometry/blocks runs/bench/geometry/thin \
+	  runs/bench/geometry/glossy runs/bench/geometry/dtu --json runs/bench/surface_visibility.json
 
 # The evaluation chain: blocks, thin, glossy with L-Tracing@20 and volume visibility side by side,
 # lego novel views, the supplementary's Tables 1-3 in reports/ (SUMMARY.md, tables, plots, contact
