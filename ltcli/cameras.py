@@ -260,7 +260,7 @@ def cameras_up(cameras: list[Camera]) -> np.ndarray:
     perpendicular to every camera's x axis: the eigenvector of the least eigenvalue of the mean
     of x x^T, signed to agree with the mean of the cameras' up directions (-y of the OpenCV
     frame). That holds at any pitch, where the mean up leans away from the side the cameras look
-    from (DTU's, which look down on the object from one side: 15 deg). The mean up itself is the
+    from (DTU's, which look down on the object from one side: 26 deg). The mean up itself is the
     answer when the x axes do not pin the axis down: cameras that roll (least eigenvalue over
     ``LEVEL_MAX_TILT``) or that all face one way (second eigenvalue under ``LEVEL_MIN_SPREAD``,
     e.g. a single camera). +Z when the up directions cancel."""
