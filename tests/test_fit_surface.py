@@ -20,13 +20,17 @@ TINY = {"field.sdf_resolutions": [12, 24], "field.color_resolutions": [12], "fie
         "render.n_samples": 24, "render.n_importance": 24, "render.up_sample_steps": 2}
 
 
-@pytest.fixture(scope="module")
-def sphere_ws(tmp_path_factory):
-    root = tmp_path_factory.mktemp("sphere")
+def _sphere_workspace(root) -> Workspace:
+    """A workspace under ``root`` with the tiny sphere dataset (12 train views at 24 px) ingested."""
     scene.write_blender(root / "src", 12, 1, 8, 24)
     ws = Workspace(root / "ws")
     ingest.run(ws, {"path": str(root / "src")})
     return ws
+
+
+@pytest.fixture(scope="module")
+def sphere_ws(tmp_path_factory):
+    return _sphere_workspace(tmp_path_factory.mktemp("sphere"))
 
 
 def _norm(ws):
@@ -240,9 +244,7 @@ def test_bench_surface_visibility_traces_the_fitted_sphere_and_its_grid_from_the
     from ltcli.tracing.surface_bench import SurfaceBenchConfig, bench_workspace, surface_points
 
     torch.set_num_threads(1)
-    scene.write_blender(tmp_path / "src", 12, 1, 8, 24)
-    sphere_ws = Workspace(tmp_path / "ws")
-    ingest.run(sphere_ws, {"path": str(tmp_path / "src")})
+    sphere_ws = _sphere_workspace(tmp_path)
     fit_surface.run(sphere_ws, {"iters": 150, "batch_rays": 256, "val_every": 75, "test_views": 8,
                                 "overrides": TINY, "progress": False})
     mesh_art = extract_mesh.run(sphere_ws, {"resolution": 48, "grid_resolution": 48})
